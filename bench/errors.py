@@ -1,0 +1,15 @@
+"""Errors raised by the bench package (CLI, campaign runner, recorder, reports)."""
+
+from __future__ import annotations
+
+
+class BenchError(Exception):
+    """Root of every error raised by :mod:`bench`."""
+
+
+class UsageError(BenchError, ValueError):
+    """Bad options, configuration or input files given by the user."""
+
+
+class RecordingError(BenchError, OSError):
+    """A recording cannot be written or read (not MCAP, truncated, corrupt, ...)."""

@@ -1,0 +1,1 @@
+"""Bus access, the protocol codec (drivers/actuator.dbc) and the drive client."""

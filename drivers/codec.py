@@ -1,0 +1,339 @@
+"""The codec: drivers/actuator.dbc plus the E2E protection of :mod:`drivers.e2e`.
+
+Everything that turns signal values into frame bytes, or back, goes through
+here; the DBC is the only definition of the wire format. Two paths:
+
+* scalar (:meth:`Codec.encode`, :class:`Transmitter`, :class:`Receiver`) built
+  on cantools, for commands and for checking frames one at a time;
+* vectorised (:meth:`Codec.encode_rows`, :meth:`Codec.decode_rows`) over numpy
+  arrays of frames, for bulk telemetry (virtual actuator) and for reading
+  recordings. Its bit layout is derived from the same cantools database.
+"""
+
+from __future__ import annotations
+
+import importlib.resources
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import cantools
+import numpy as np
+import numpy.typing as npt
+
+from drivers.e2e import CounterTracker, FrameCheck, FrameStats, crc8, crc8_rows
+from drivers.errors import ProtocolError
+
+CRC_SIGNAL = "CRC"
+COUNTER_SIGNAL = "Counter"
+E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
+
+
+def dbc_path() -> Path:
+    """Path of the packaged protocol definition, drivers/actuator.dbc."""
+    return Path(str(importlib.resources.files("drivers") / "actuator.dbc"))
+
+
+def load_database(path: str | Path | None = None) -> Any:
+    """Load a DBC (default: the packaged one) with cantools, strictly."""
+    target = Path(path) if path is not None else dbc_path()
+    try:
+        return cantools.database.load_file(str(target), strict=True)
+    except FileNotFoundError as exc:
+        raise ProtocolError(f"DBC file not found: {target}") from exc
+    except Exception as exc:  # cantools raises several unrelated types
+        raise ProtocolError(f"cannot load DBC {target}: {exc}") from exc
+
+
+def load_database_string(text: str) -> Any:
+    """Load a DBC from its text (e.g. one attached to a recording)."""
+    try:
+        return cantools.database.load_string(text, database_format="dbc", strict=True)
+    except Exception as exc:
+        raise ProtocolError(f"cannot parse DBC text: {exc}") from exc
+
+
+@dataclass(frozen=True)
+class SignalLayout:
+    """Bit position and scaling of one signal, read from the DBC."""
+
+    name: str
+    start: int
+    length: int
+    signed: bool
+    scale: float
+    offset: float
+    minimum: float | None
+    maximum: float | None
+    unit: str
+
+    @property
+    def integral(self) -> bool:
+        return self.scale == 1 and self.offset == 0
+
+
+@dataclass(frozen=True)
+class ReceivedFrame:
+    """One received frame after the E2E check.
+
+    ``signals`` is ``None`` whenever ``check`` is not usable: a refused frame's
+    values are never handed out.
+    """
+
+    name: str
+    frame_id: int
+    timestamp: float
+    check: FrameCheck
+    lost_before: int
+    signals: Mapping[str, float] | None
+    data: bytes
+
+
+class Codec:
+    """Stateless access to the protocol: layouts, scalar and vector encode/decode."""
+
+    def __init__(self, database: Any | None = None) -> None:
+        self.database = database if database is not None else load_database()
+        self._by_name: dict[str, Any] = {m.name: m for m in self.database.messages}
+        self._by_id: dict[int, Any] = {m.frame_id: m for m in self.database.messages}
+        self._layouts: dict[str, tuple[SignalLayout, ...]] = {}
+        for message in self.database.messages:
+            self._layouts[message.name] = tuple(self._signal_layout(message, s)
+                                               for s in message.signals)
+            self._check_e2e_layout(message)
+
+    # -- lookup ------------------------------------------------------------
+    @property
+    def message_names(self) -> tuple[str, ...]:
+        return tuple(self._by_name)
+
+    def message(self, name: str) -> Any:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise ProtocolError(
+                f"expected a message of the DBC ({', '.join(sorted(self._by_name))}), "
+                f"but got {name!r}"
+            ) from None
+
+    def message_by_id(self, frame_id: int) -> Any | None:
+        return self._by_id.get(frame_id)
+
+    def frame_id(self, name: str) -> int:
+        return int(self.message(name).frame_id)
+
+    def layout(self, name: str) -> tuple[SignalLayout, ...]:
+        self.message(name)
+        return self._layouts[name]
+
+    def payload_signals(self, name: str) -> tuple[str, ...]:
+        """Signal names of a message without the E2E signals."""
+        return tuple(s.name for s in self.layout(name) if s.name not in E2E_SIGNALS)
+
+    # -- scalar path -------------------------------------------------------
+    def encode(self, name: str, signals: Mapping[str, float], counter: int) -> bytes:
+        """Encode a frame's data: values range-checked by cantools, then counter and CRC."""
+        message = self.message(name)
+        values: dict[str, float] = {s.name: 0 for s in message.signals
+                                    if not s.multiplexer_ids}
+        values.update(signals)
+        values[CRC_SIGNAL] = 0
+        values[COUNTER_SIGNAL] = counter % 16
+        try:
+            data = bytearray(message.encode(values, strict=True, scaling=True))
+        except Exception as exc:
+            raise ProtocolError(f"cannot encode {name}: {exc}") from exc
+        data[0] = crc8(message.frame_id, data[1:])
+        return bytes(data)
+
+    def check(self, frame_id: int, data: bytes | bytearray) -> FrameCheck:
+        """Stateless part of the E2E check: known ID, length and CRC."""
+        message = self._by_id.get(frame_id)
+        if message is None:
+            return FrameCheck.UNKNOWN_ID
+        if len(data) != message.length:
+            return FrameCheck.WRONG_LENGTH
+        if data[0] != crc8(frame_id, data[1:]):
+            return FrameCheck.BAD_CRC
+        return FrameCheck.OK
+
+    def decode(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
+        """Decode a frame that passed :meth:`check` (raw enums as integers)."""
+        message = self._by_id.get(frame_id)
+        if message is None:
+            raise ProtocolError(f"expected a frame ID of the DBC, but got 0x{frame_id:03X}")
+        try:
+            decoded = message.decode(bytes(data), decode_choices=False, scaling=True)
+        except Exception as exc:
+            raise ProtocolError(f"cannot decode {message.name}: {exc}") from exc
+        return dict(decoded)
+
+    # -- vector path -------------------------------------------------------
+    def encode_rows(
+        self,
+        name: str,
+        columns: Mapping[str, npt.ArrayLike],
+        counters: npt.ArrayLike,
+    ) -> npt.NDArray[np.uint8]:
+        """Encode ``n`` frames of one message at once; returns ``(n, dlc)`` uint8.
+
+        Physical values are rounded to the signal's resolution and checked
+        against its DBC range; a value outside raises :class:`ProtocolError`.
+        """
+        message = self.message(name)
+        counter_arr = np.asarray(counters, dtype=np.int64)
+        n = counter_arr.shape[0]
+        word = np.zeros(n, dtype=np.uint64)
+        for sig in self._layouts[name]:
+            if sig.name == CRC_SIGNAL:
+                continue
+            if sig.name == COUNTER_SIGNAL:
+                raw = counter_arr % 16
+            else:
+                if sig.name not in columns:
+                    raise ProtocolError(f"encode_rows({name}): missing column {sig.name!r}")
+                raw = self._to_raw(name, sig, np.asarray(columns[sig.name]), n)
+            mask = np.int64((1 << sig.length) - 1) if sig.length < 64 else np.int64(-1)
+            word |= (raw & mask).astype(np.uint64) << np.uint64(sig.start)
+        rows = word.astype("<u8").view(np.uint8).reshape(n, 8)[:, : message.length].copy()
+        rows[:, 0] = crc8_rows(message.frame_id, rows)
+        return rows
+
+    def decode_rows(
+        self, name: str, rows: npt.NDArray[np.uint8]
+    ) -> tuple[dict[str, npt.NDArray[Any]], npt.NDArray[np.bool_]]:
+        """Decode ``(n, dlc)`` frames of one message; returns columns and a CRC-ok mask.
+
+        Values of rows whose CRC fails are still computed (the arrays stay
+        aligned) but callers must drop them with the mask.
+        """
+        message = self.message(name)
+        rows = np.ascontiguousarray(rows, dtype=np.uint8)
+        if rows.ndim != 2 or rows.shape[1] != message.length:
+            raise ProtocolError(
+                f"expected rows of {message.length} bytes for {name}, "
+                f"but got shape {rows.shape}"
+            )
+        n = rows.shape[0]
+        padded = np.zeros((n, 8), dtype=np.uint8)
+        padded[:, : message.length] = rows
+        word = padded.view("<u8").reshape(n)
+        crc_ok = rows[:, 0] == crc8_rows(message.frame_id, rows)
+        columns: dict[str, npt.NDArray[Any]] = {}
+        for sig in self._layouts[name]:
+            raw = (word >> np.uint64(sig.start)) & np.uint64((1 << sig.length) - 1)
+            values = raw.astype(np.int64)
+            if sig.signed:
+                values = np.where(values >= (1 << (sig.length - 1)),
+                                  values - (1 << sig.length), values)
+            if sig.integral:
+                columns[sig.name] = values
+            else:
+                columns[sig.name] = values * sig.scale + sig.offset
+        return columns, crc_ok
+
+    # -- internals ---------------------------------------------------------
+    def _to_raw(
+        self, name: str, sig: SignalLayout, values: npt.NDArray[Any], n: int
+    ) -> npt.NDArray[np.int64]:
+        if values.shape != (n,):
+            values = np.broadcast_to(values, (n,))
+        if sig.integral:
+            raw = values.astype(np.int64)
+        else:
+            raw = np.rint((values.astype(np.float64) - sig.offset) / sig.scale).astype(np.int64)
+        lo = -(1 << (sig.length - 1)) if sig.signed else 0
+        hi = (1 << (sig.length - 1)) - 1 if sig.signed else (1 << sig.length) - 1
+        if n and (raw.min() < lo or raw.max() > hi):
+            bad = values[(raw < lo) | (raw > hi)][0]
+            phys_lo = lo * sig.scale + sig.offset
+            phys_hi = hi * sig.scale + sig.offset
+            raise ProtocolError(
+                f"{name}.{sig.name}: expected a value in [{phys_lo:g}, {phys_hi:g}] {sig.unit}, "
+                f"but got {float(bad):g}"
+            )
+        return raw
+
+    @staticmethod
+    def _signal_layout(message: Any, sig: Any) -> SignalLayout:
+        if sig.byte_order != "little_endian":
+            raise ProtocolError(
+                f"{message.name}.{sig.name}: expected little_endian, but got {sig.byte_order}"
+            )
+        return SignalLayout(
+            name=sig.name, start=sig.start, length=sig.length, signed=sig.is_signed,
+            scale=float(sig.scale), offset=float(sig.offset),
+            minimum=None if sig.minimum is None else float(sig.minimum),
+            maximum=None if sig.maximum is None else float(sig.maximum),
+            unit=sig.unit or "",
+        )
+
+    def _check_e2e_layout(self, message: Any) -> None:
+        by_name = {s.name: s for s in self._layouts[message.name]}
+        crc = by_name.get(CRC_SIGNAL)
+        counter = by_name.get(COUNTER_SIGNAL)
+        if crc is None or (crc.start, crc.length) != (0, 8):
+            raise ProtocolError(f"{message.name}: expected CRC at bits 0|8, but got {crc}")
+        if counter is None or (counter.start, counter.length) != (8, 4):
+            raise ProtocolError(f"{message.name}: expected Counter at bits 8|4, but got {counter}")
+
+
+class Transmitter:
+    """Builds outgoing frames with a rolling counter per message."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self._counters: dict[str, int] = {}
+
+    def next_counter(self, name: str) -> int:
+        value = self._counters.get(name, -1) + 1
+        self._counters[name] = value % 16
+        return value % 16
+
+    def message(self, name: str, signals: Mapping[str, float] | None = None) -> can.Message:
+        """A ready-to-send python-can message for ``name``."""
+        data = self.codec.encode(name, signals or {}, self.next_counter(name))
+        return can.Message(
+            arbitration_id=self.codec.frame_id(name), data=data, is_extended_id=False,
+            is_rx=False,
+        )
+
+
+class Receiver:
+    """Checks every received frame (ID, length, CRC, counter) and counts outcomes."""
+
+    def __init__(self, codec: Codec) -> None:
+        self.codec = codec
+        self.stats = FrameStats()
+        self._trackers: dict[int, CounterTracker] = {}
+
+    def receive(self, msg: can.Message) -> ReceivedFrame:
+        data = bytes(msg.data)
+        frame_id = int(msg.arbitration_id)
+        check = FrameCheck.UNKNOWN_ID if msg.is_extended_id else self.codec.check(frame_id, data)
+        message = self.codec.message_by_id(frame_id) if check is not FrameCheck.UNKNOWN_ID else None
+        name = message.name if message is not None else f"0x{frame_id:03X}"
+        lost = 0
+        if check is FrameCheck.OK:
+            tracker = self._trackers.setdefault(frame_id, CounterTracker())
+            check, lost = tracker.check(data[1] & 0x0F)
+        signals = self.codec.decode(frame_id, data) if check.usable else None
+        self._count(name, check, lost)
+        return ReceivedFrame(name=name, frame_id=frame_id, timestamp=float(msg.timestamp),
+                             check=check, lost_before=lost, signals=signals, data=data)
+
+    def _count(self, name: str, check: FrameCheck, lost: int) -> None:
+        stats = self.stats
+        per = stats.per_message.setdefault(name, {})
+        key = {
+            FrameCheck.OK: "ok", FrameCheck.LOST_BEFORE: "ok", FrameCheck.REPEATED: "repeated",
+            FrameCheck.OUT_OF_ORDER: "out_of_order", FrameCheck.BAD_CRC: "bad_crc",
+            FrameCheck.WRONG_LENGTH: "wrong_length", FrameCheck.UNKNOWN_ID: "unknown_id",
+        }[check]
+        setattr(stats, key, getattr(stats, key) + 1)
+        per[key] = per.get(key, 0) + 1
+        if lost:
+            stats.lost += lost
+            per["lost"] = per.get("lost", 0) + lost

@@ -1,0 +1,155 @@
+"""End-to-end protection of every frame: CRC-8 and rolling counter.
+
+The scheme follows the idea of AUTOSAR E2E profile 1 (data ID + CRC + counter),
+with these concrete choices (also stated in the DBC's comment):
+
+* CRC: CRC-8/SAE-J1850, polynomial 0x1D, initial value 0xFF, final XOR 0xFF,
+  no reflection (check value of ``b"123456789"`` is 0x4B).
+* Coverage: the data ID (the 11-bit CAN identifier as two bytes, little-endian),
+  then data bytes 1..DLC-1. Byte 0 holds the CRC.
+* Counter: low nibble of byte 1, 0..15, incremented by one per transmitted frame
+  of the same message, wrapping 15 -> 0.
+
+A receiver classifies each frame by the counter delta to the last accepted frame
+of the same identifier: 1 is in order, 2..``MAX_DELTA`` means ``delta - 1``
+frames were lost (the frame itself is good), 0 is a repeat, anything larger is
+taken as a frame from the past (out of order). After a long gap the counter
+can land anywhere; two consecutive frames that follow each other but not the last
+accepted one resynchronise the stream (the second is accepted as LOST_BEFORE, the
+loss count then being a lower bound).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+import numpy.typing as npt
+
+CRC8_POLY = 0x1D
+CRC8_INIT = 0xFF
+CRC8_XOR_OUT = 0xFF
+COUNTER_MODULO = 16
+MAX_DELTA = 7
+
+
+def _make_table() -> tuple[int, ...]:
+    table = []
+    for byte in range(256):
+        crc = byte
+        for _ in range(8):
+            crc = ((crc << 1) ^ CRC8_POLY) & 0xFF if crc & 0x80 else (crc << 1) & 0xFF
+        table.append(crc)
+    return tuple(table)
+
+
+_TABLE = _make_table()
+_TABLE_NP = np.array(_TABLE, dtype=np.uint8)
+
+
+def crc8(frame_id: int, payload: bytes | bytearray | memoryview) -> int:
+    """CRC-8/SAE-J1850 over the data ID (``frame_id``) and ``payload``.
+
+    ``payload`` is the frame's data without the CRC byte (bytes 1..DLC-1).
+    """
+    crc = CRC8_INIT
+    for byte in (frame_id & 0xFF, (frame_id >> 8) & 0xFF):
+        crc = _TABLE[crc ^ byte]
+    for byte in payload:
+        crc = _TABLE[crc ^ byte]
+    return crc ^ CRC8_XOR_OUT
+
+
+def crc8_rows(frame_id: int, rows: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    """Vectorised :func:`crc8` over frames stacked as rows ``(n, dlc)``; byte 0 is skipped."""
+    n = rows.shape[0]
+    crc = np.full(n, CRC8_INIT, dtype=np.uint8)
+    for byte in (frame_id & 0xFF, (frame_id >> 8) & 0xFF):
+        crc = _TABLE_NP[crc ^ np.uint8(byte)]
+    for col in range(1, rows.shape[1]):
+        crc = _TABLE_NP[crc ^ rows[:, col]]
+    return crc ^ np.uint8(CRC8_XOR_OUT)
+
+
+class FrameCheck(enum.Enum):
+    """Outcome of checking one received frame."""
+
+    OK = "ok"
+    LOST_BEFORE = "lost_before"  # frame good, but frames before it were lost
+    REPEATED = "repeated"
+    OUT_OF_ORDER = "out_of_order"
+    BAD_CRC = "bad_crc"
+    WRONG_LENGTH = "wrong_length"
+    UNKNOWN_ID = "unknown_id"
+
+    @property
+    def usable(self) -> bool:
+        """True when the frame's values may be handed to the caller."""
+        return self in (FrameCheck.OK, FrameCheck.LOST_BEFORE)
+
+
+@dataclass
+class FrameStats:
+    """Counts of received frames by outcome (mutable: owned by one receiver)."""
+
+    ok: int = 0
+    lost: int = 0
+    repeated: int = 0
+    out_of_order: int = 0
+    bad_crc: int = 0
+    wrong_length: int = 0
+    unknown_id: int = 0
+    per_message: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    @property
+    def errors(self) -> int:
+        """Frames that were refused (not counting the lost ones, which never arrived)."""
+        return (
+            self.repeated + self.out_of_order + self.bad_crc + self.wrong_length + self.unknown_id
+        )
+
+    def as_dict(self) -> dict[str, int]:
+        return {
+            "ok": self.ok,
+            "lost": self.lost,
+            "repeated": self.repeated,
+            "out_of_order": self.out_of_order,
+            "bad_crc": self.bad_crc,
+            "wrong_length": self.wrong_length,
+            "unknown_id": self.unknown_id,
+        }
+
+
+class CounterTracker:
+    """Classifies counters of one message stream; see the module docstring."""
+
+    __slots__ = ("candidate", "last")
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.candidate: int | None = None
+
+    def check(self, counter: int) -> tuple[FrameCheck, int]:
+        """Return the outcome and the number of frames lost before this one."""
+        if self.last is None:
+            self.last = counter
+            return FrameCheck.OK, 0
+        delta = (counter - self.last) % COUNTER_MODULO
+        if delta == 1:
+            self.last = counter
+            self.candidate = None
+            return FrameCheck.OK, 0
+        if delta == 0:
+            return FrameCheck.REPEATED, 0
+        if delta <= MAX_DELTA:
+            self.last = counter
+            self.candidate = None
+            return FrameCheck.LOST_BEFORE, delta - 1
+        if self.candidate is not None and (counter - self.candidate) % COUNTER_MODULO == 1:
+            lost = (self.candidate - self.last - 1) % COUNTER_MODULO
+            self.last = counter
+            self.candidate = None
+            return FrameCheck.LOST_BEFORE, lost
+        self.candidate = counter
+        return FrameCheck.OUT_OF_ORDER, 0

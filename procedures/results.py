@@ -1,0 +1,158 @@
+"""Results of scoring: limits, measurements, procedures and the scored run.
+
+All records are frozen; a scored run is one immutable record that reports
+(terminal, JSON, JUnit, HTML, Markdown) are written from.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+
+
+class Outcome(enum.Enum):
+    """Verdict of a measurement, a procedure or a run (DESIGN.md, Scoring)."""
+
+    PASS = "PASS"
+    FAIL = "FAIL"
+    INCONCLUSIVE = "INCONCLUSIVE"  # within the measurement uncertainty of a limit
+    ERROR = "ERROR"  # the run itself broke: telemetry lost, drive fault, aborted, ...
+
+    @property
+    def severity(self) -> int:
+        return _SEVERITY[self]
+
+
+_SEVERITY = {Outcome.PASS: 0, Outcome.INCONCLUSIVE: 1, Outcome.FAIL: 2, Outcome.ERROR: 3}
+
+
+def combine(outcomes: Iterable[Outcome]) -> Outcome:
+    """Aggregate outcomes: ERROR over FAIL over INCONCLUSIVE over PASS (PASS if empty)."""
+    worst = Outcome.PASS
+    for item in outcomes:
+        if item.severity > worst.severity:
+            worst = item
+    return worst
+
+
+@dataclass(frozen=True)
+class Limit:
+    """Acceptance limits of one measurement; ``None`` is an open side.
+
+    An ``informational`` limit is judged and reported but does not count
+    towards the procedure's or the run's outcome.
+    """
+
+    low: float | None = None
+    high: float | None = None
+    unit: str = ""
+    informational: bool = False
+
+    def __post_init__(self) -> None:
+        if self.low is None and self.high is None:
+            raise ValueError("a limit needs a low or a high bound")
+        if self.low is not None and self.high is not None and self.low > self.high:
+            raise ValueError(f"limit low {self.low} is above high {self.high}")
+
+    def describe(self) -> str:
+        unit = f" {self.unit}" if self.unit else ""
+        if self.low is not None and self.high is not None:
+            text = f"{self.low:g}..{self.high:g}{unit}"
+        elif self.high is not None:
+            text = f"<= {self.high:g}{unit}"
+        else:
+            text = f">= {self.low:g}{unit}"
+        return f"{text} (info)" if self.informational else text
+
+    def judge(self, value: float | None, uncertainty: float) -> tuple[Outcome, str]:
+        """PASS, FAIL or INCONCLUSIVE (value within ``uncertainty`` of a bound)."""
+        if value is None or not math.isfinite(value):
+            return Outcome.ERROR, "no value could be measured"
+        u = abs(uncertainty) if math.isfinite(uncertainty) else math.inf
+        for bound, inside in ((self.low, lambda v, b: v >= b), (self.high, lambda v, b: v <= b)):
+            if bound is None:
+                continue
+            if abs(value - bound) <= u:
+                return Outcome.INCONCLUSIVE, (
+                    f"{value:.6g} is within its uncertainty {u:.3g} of the limit {bound:g}"
+                )
+            if not inside(value, bound):
+                return Outcome.FAIL, f"{value:.6g} is outside {self.describe()}"
+        return Outcome.PASS, ""
+
+
+@dataclass(frozen=True)
+class MeasurementResult:
+    """One scored measurement of one procedure."""
+
+    procedure: str
+    name: str
+    value: float | None
+    unit: str
+    limit: Limit
+    uncertainty: float
+    outcome: Outcome
+    reason: str = ""
+    details: Mapping[str, float] = field(default_factory=dict)
+
+    @classmethod
+    def judged(
+        cls,
+        procedure: str,
+        name: str,
+        value: float | None,
+        limit: Limit,
+        uncertainty: float,
+        details: Mapping[str, float] | None = None,
+    ) -> MeasurementResult:
+        outcome, reason = limit.judge(value, uncertainty)
+        return cls(procedure, name, value, limit.unit, limit, uncertainty, outcome, reason,
+                   dict(details or {}))
+
+    @classmethod
+    def error(cls, procedure: str, name: str, limit: Limit, reason: str) -> MeasurementResult:
+        return cls(procedure, name, None, limit.unit, limit, math.nan, Outcome.ERROR, reason)
+
+    @property
+    def counts(self) -> bool:
+        """Whether this measurement counts towards the procedure's outcome."""
+        return not self.limit.informational or self.outcome is Outcome.ERROR
+
+
+@dataclass(frozen=True)
+class ProcedureResult:
+    """All measurements of one procedure run, with their aggregate outcome."""
+
+    name: str
+    measurements: tuple[MeasurementResult, ...]
+    start_us: int | None = None
+    end_us: int | None = None
+    reason: str = ""
+
+    @property
+    def outcome(self) -> Outcome:
+        if not self.measurements:
+            return Outcome.ERROR
+        return combine(m.outcome for m in self.measurements if m.counts)
+
+
+@dataclass(frozen=True)
+class ScoredRun:
+    """The result of scoring one recording against one spec."""
+
+    procedures: tuple[ProcedureResult, ...]
+    spec_hash: str
+    recording: str = ""
+    reason: str = ""  # run-level problem (aborted, drive fault, ...) that forces ERROR
+
+    @property
+    def outcome(self) -> Outcome:
+        if self.reason or not self.procedures:
+            return Outcome.ERROR
+        return combine(p.outcome for p in self.procedures)
+
+    @property
+    def measurements(self) -> tuple[MeasurementResult, ...]:
+        return tuple(m for p in self.procedures for m in p.measurements)

@@ -1,0 +1,1 @@
+"""The virtual actuator: firmware model, dual-motor physics and its CAN node."""

@@ -1,0 +1,11 @@
+"""Errors raised by the virtual actuator."""
+
+from __future__ import annotations
+
+
+class VirtualHwError(Exception):
+    """Root of every error raised by :mod:`virtual_hw`."""
+
+
+class ParameterError(VirtualHwError, ValueError):
+    """A parameter file or override is malformed or out of range."""
