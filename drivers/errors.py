@@ -46,3 +46,7 @@ class BusOpenError(DriverError, OSError):
 
 class ConfigError(DriverError, ValueError):
     """A station file or bus option is malformed."""
+
+
+class BusError(DriverError, OSError):
+    """An open CAN bus failed while in use (send or receive raised)."""

@@ -9,3 +9,11 @@ class ProcedureError(Exception):
 
 class SpecError(ProcedureError, ValueError):
     """The spec file is malformed; the message names the key and what was expected."""
+
+
+class SignalAnalysisError(ProcedureError, ValueError):
+    """A signal-analysis function was called with bad arguments (a caller's mistake).
+
+    Data problems (gaps, too few samples, non-finite values) are not raised: the
+    estimators return ``Estimate(ok=False, reason=...)`` instead.
+    """

@@ -9,3 +9,7 @@ class VirtualHwError(Exception):
 
 class ParameterError(VirtualHwError, ValueError):
     """A parameter file or override is malformed or out of range."""
+
+
+class SupervisorTimeError(VirtualHwError, ValueError):
+    """A drive time given to the supervisor lies before the time it has reached."""

@@ -1,0 +1,54 @@
+"""``bench compare``: is a candidate firmware build worse than the baseline?"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("compare")
+@click.argument("baseline", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--candidate", "-c", "candidate", multiple=True, required=True,
+              type=click.Path(dir_okay=False, path_type=Path),
+              help="A candidate recording (.mcap) or run record (.json); repeat for repeats.")
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Spec for scoring recordings and for the regression rules.")
+@click.option("--format", "-f", "output_format", default="terminal", show_default=True,
+              help="Output: terminal, json or html.")
+@click.option("-o", "--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Write the output to this file instead of stdout.")
+def command(baseline: tuple[Path, ...], candidate: tuple[Path, ...], spec_path: Path | None,
+            output_format: str, out_path: Path | None) -> None:
+    """Compare BASELINE runs (recordings or run records) with the --candidate runs.
+
+    Per measurement: the means, the delta, the spread across repeats and a
+    regression flag by the spec's rules ("worse" follows the limit: for an
+    upper limit larger is worse). Exits 1 on any regression, 0 otherwise,
+    2 on bad input.
+    """
+    import sys
+
+    from bench.compare import compare_runs, spec_rules
+    from bench.exit_codes import ExitCode
+    from bench.reports.compare_report import check_compare_format, render_comparison
+    from bench.reports.terminal import stream_wants_colour
+    from bench.scored_recording import load_spec_for, read_run
+
+    fmt = check_compare_format(output_format)
+    spec = load_spec_for(spec_path)
+    base = [read_run(p, spec, spec_path) for p in baseline]
+    cand = [read_run(p, spec, spec_path) for p in candidate]
+    comparison = compare_runs(base, cand, spec_rules(spec))
+    for warning in comparison.warnings:
+        click.echo(f"warning: {warning}", err=True)
+    colour = out_path is None and stream_wants_colour(sys.stdout)
+    text = render_comparison(comparison, fmt, colour=colour)
+    if out_path is not None:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(text, encoding="utf-8")
+        click.echo(f"wrote {out_path}", err=True)
+    else:
+        click.echo(text, nl=False)
+    raise SystemExit(int(ExitCode.FAIL if comparison.regressions else ExitCode.PASS))

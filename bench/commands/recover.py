@@ -1,0 +1,23 @@
+"""``bench recover BROKEN.mcap -o FIXED.mcap``: rewrite a cut recording with a full index."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("recover")
+@click.argument("broken", type=click.Path(path_type=Path, dir_okay=False))
+@click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
+              help="Recovered recording to write (never the input).")
+def command(broken: Path, output: Path) -> None:
+    """Keep every complete chunk, metadata and attachment of BROKEN in a new indexed file."""
+    from bench.recording.recover import recover
+
+    report = recover(broken, output)
+    for note in report.warnings:
+        click.echo(f"warning: {note}", err=True)
+    state = "was complete; rewritten" if report.was_complete else "recovered"
+    click.echo(f"{broken} {state}: {report.messages} messages in {report.chunks} chunks, "
+               f"{report.metadata} metadata, {report.attachments} attachments -> {output}")

@@ -1,0 +1,87 @@
+"""Rewrite a truncated or unfinished recording with a full index (``bench recover``).
+
+Every complete chunk's messages are kept (in their original chunks), with all
+schemas, channels, metadata and attachments read before the cut. The input
+file is only read.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+from pathlib import Path
+
+from mcap.writer import CompressionType, Writer
+
+from bench import __version__
+from bench.errors import RecordingError
+from bench.recording.scan import describe_truncation, scan
+
+_MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
+RECOVERED_METADATA = "recovered"
+
+
+@dataclass(frozen=True)
+class RecoverReport:
+    source: Path
+    target: Path
+    was_complete: bool
+    messages: int
+    chunks: int
+    metadata: int
+    attachments: int
+    dropped_messages: int  # messages whose channel record was lost
+    warnings: tuple[str, ...]
+
+
+def recover(source: str | Path, target: str | Path) -> RecoverReport:
+    src, dst = Path(source), Path(target)
+    if dst.exists() and dst.resolve() == src.resolve():
+        raise RecordingError(f"expected an output path other than the input, but got {dst}")
+    result = scan(src)
+    notes = list(result.warnings)
+    truncation = describe_truncation(result)
+    if truncation is not None:
+        notes.append(truncation)
+    try:
+        out = open(dst, "wb")  # noqa: SIM115 (closed below)
+    except OSError as exc:
+        raise RecordingError(f"cannot create {dst}: {exc.strerror}") from None
+    messages = dropped = 0
+    with out:
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile="", library=f"actuator-bench {__version__} (recover)")
+        schema_ids = {0: 0}
+        for sid, schema in sorted(result.schemas.items()):
+            schema_ids[sid] = writer.register_schema(schema.name, schema.encoding, schema.data)
+        channel_ids: dict[int, int] = {}
+        for cid, ch in sorted(result.channels.items()):
+            if ch.schema_id not in schema_ids:
+                notes.append(f"channel {ch.topic} lost its schema; written without one")
+            channel_ids[cid] = writer.register_channel(
+                topic=ch.topic, message_encoding=ch.message_encoding,
+                schema_id=schema_ids.get(ch.schema_id, 0), metadata=dict(ch.metadata))
+        for chunk in result.chunks:
+            raw = chunk.raw
+            for off in chunk.offsets.tolist():
+                _, length, cid, seq, log_ns, pub_ns = _MSG_HEAD.unpack_from(raw, off)
+                new_id = channel_ids.get(cid)
+                if new_id is None:
+                    dropped += 1
+                    continue
+                writer.add_message(new_id, log_ns, raw[off + 31: off + 9 + length], pub_ns, seq)
+                messages += 1
+            writer.flush()
+        for record in result.metadata:
+            writer.add_metadata(record.name, dict(record.metadata))
+        for att in result.attachments:
+            writer.add_attachment(create_time=att.create_time, log_time=att.log_time,
+                                  name=att.name, media_type=att.media_type, data=att.data)
+        writer.add_metadata(RECOVERED_METADATA, {
+            "source": str(src), "source_bytes": str(result.file_size),
+            "readable_bytes": str(result.good_bytes), "notes": " | ".join(notes)})
+        writer.finish()
+    return RecoverReport(source=src, target=dst, was_complete=result.complete,
+                         messages=messages, chunks=len(result.chunks),
+                         metadata=len(result.metadata), attachments=len(result.attachments),
+                         dropped_messages=dropped, warnings=tuple(notes))

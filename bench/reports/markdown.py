@@ -1,0 +1,62 @@
+"""Markdown summary, e.g. for ``$GITHUB_STEP_SUMMARY`` or a GitLab job summary."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from bench.reports.formatting import (
+    format_uncertainty,
+    format_value,
+    report_basename,
+    summary_line,
+    verdict_text,
+)
+from bench.run_record import RunRecord
+from procedures.results import Outcome
+
+_MARKS = {Outcome.PASS: "✅", Outcome.FAIL: "❌", Outcome.INCONCLUSIVE: "⚠️",
+          Outcome.ERROR: "💥"}
+
+
+def render_markdown(record: RunRecord) -> str:
+    lines = [
+        f"## {_MARKS[record.outcome]} Bench run: {record.outcome.value}",
+        "",
+        summary_line(record),
+        "",
+        "| DUT | firmware | strategy | station | clock | spec |",
+        "|---|---|---|---|---|---|",
+        "| " + " | ".join(_cell(v) for v in (
+            record.dut.serial, record.dut.identity, record.dut.strategy, record.station.id,
+            record.clock_mode, record.spec_hash[:12])) + " |",
+        "",
+        "| procedure | measurement | value | limit | uncertainty | verdict | reason |",
+        "|---|---|---:|---|---:|---|---|",
+    ]
+    for procedure in record.procedures:
+        if not procedure.measurements:
+            lines.append(f"| {_cell(procedure.name)} | - | - | - | - | "
+                         f"{_MARKS[procedure.outcome]} {procedure.outcome.value} | "
+                         f"{_cell(procedure.reason)} |")
+        for m in procedure.measurements:
+            lines.append("| " + " | ".join((
+                _cell(procedure.name), _cell(m.name), _cell(format_value(m.value, m.unit)),
+                _cell(m.describe_limit()), _cell(format_uncertainty(m)),
+                f"{_MARKS[m.outcome]} {verdict_text(m)}", _cell(m.reason))) + " |")
+    if record.recording_path:
+        lines += ["", f"Recording: `{record.recording_path}`"
+                  + (f" (sha256 `{record.recording_sha256[:16]}…`)"
+                     if record.recording_sha256 else "")]
+    return "\n".join(lines) + "\n"
+
+
+def write_markdown(record: RunRecord, recording: object | None, out_dir: Path) -> Path:
+    target = Path(out_dir) / f"{report_basename(record)}.md"
+    target.parent.mkdir(parents=True, exist_ok=True)
+    target.write_text(render_markdown(record), encoding="utf-8")
+    return target
+
+
+def _cell(text: str) -> str:
+    """Table-safe text: no pipes or newlines break the row."""
+    return (text or "-").replace("|", "\\|").replace("\n", " ")

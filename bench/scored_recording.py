@@ -1,0 +1,66 @@
+"""Score a recording (or read a run record) into a :class:`RunRecord`, for report/compare.
+
+The one place where ``bench report`` and ``bench compare`` turn their inputs into
+run records: ``.mcap`` files are scored with :func:`procedures.scoring.score_recording`
+against the spec (the given file, else the default spec), everything else is read
+as a run record JSON file. Errors name the file and are one line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+from bench.errors import RecordingError, UsageError
+from bench.run_record import RunRecord
+
+
+def is_recording(path: str | Path) -> bool:
+    return Path(path).suffix.lower() == ".mcap"
+
+
+def load_spec_for(spec_path: str | Path | None) -> Any:
+    """The spec to score with: ``spec_path``, else the project's default (Table 4)."""
+    from procedures.spec import load_spec
+
+    return load_spec(spec_path)
+
+
+def score_to_record(path: str | Path, spec: Any, spec_path: str | Path | None = None
+                    ) -> RunRecord:
+    """Score the recording at ``path`` against ``spec`` and build its run record."""
+    from procedures.scoring import score_recording
+
+    _check_readable(path)
+    scored = score_recording(path, spec)
+    record = RunRecord.from_recording(path, scored)
+    used = spec_path if spec_path is not None else getattr(spec, "path", "")
+    if used:  # the spec it was scored against now, which may not be the run's
+        record = replace(record, spec_path=str(used))
+    return record
+
+
+def read_run(path: str | Path, spec: Any, spec_path: str | Path | None = None) -> RunRecord:
+    """A run record from a recording (scored now) or from a run record JSON file."""
+    if is_recording(path):
+        return score_to_record(path, spec, spec_path)
+    _check_readable(path)
+    return RunRecord.load(path)
+
+
+def open_recording(path: str | Path) -> Any:
+    """The opened :class:`bench.recording.Recording` (for plots)."""
+    from bench.recording import Recording
+
+    return Recording.open(path)
+
+
+def _check_readable(path: str | Path) -> None:
+    target = Path(path)
+    if not target.exists():
+        raise UsageError(f"{target}: expected an existing file, but it does not exist")
+    if not target.is_file():
+        raise UsageError(f"{target}: expected a file, but got a directory")
+    if is_recording(target) and target.stat().st_size == 0:
+        raise RecordingError(f"{target}: expected an MCAP recording, but the file is empty")

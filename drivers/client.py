@@ -1,0 +1,552 @@
+"""The drive client: the one way the bench talks to a drive, real or virtual.
+
+It owns nothing but a python-can bus given by the caller (who also shuts it
+down). :meth:`DriveClient.start` starts a ``can.Notifier`` that feeds every
+received frame through the E2E :class:`drivers.codec.Receiver`, and the
+heartbeat as a python-can cyclic task whose modifier rewrites counter and CRC
+each period. Listeners added with :meth:`DriveClient.add_listener` see every
+frame in both directions (sent frames with ``is_rx=False``): the recorder is
+one of them.
+
+Time (DESIGN.md): procedures wait with :meth:`DriveClient.advance_until` in
+drive time. With ``clock="lockstep"`` that grants time slices (TimeGrant) and
+waits for the drive's end-of-grant DriveStatus; with ``clock="realtime"`` it
+just waits for telemetry to reach the target.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+from types import TracebackType
+from typing import Literal
+
+import can
+
+from drivers.codec import Codec, Receiver, Transmitter
+from drivers.drive_records import (
+    Ack,
+    DriveStatusValues,
+    Identity,
+    enum_or_int,
+    format_drive_time,
+)
+from drivers.drive_time import extend_u32, place_low_bits_scalar
+from drivers.e2e import FrameStats
+from drivers.errors import (
+    BusError,
+    CommandInvalid,
+    CommandRejected,
+    DriveFault,
+    DriverError,
+    TelemetryTimeout,
+)
+from drivers.limits import CommandLimits
+from drivers.protocol import (
+    BenchState,
+    CommandKind,
+    CommandResult,
+    ControlRequest,
+    DriveState,
+    Strategy,
+)
+from drivers.telemetry_buffer import TelemetrySnapshot, TelemetryStore
+
+log = logging.getLogger(__name__)
+
+ClockMode = Literal["realtime", "lockstep"]
+CLOCK_MODES: tuple[str, ...] = ("realtime", "lockstep")
+SEQUENCE_MODULO = 64  # 6-bit Sequence signal of Control / ForceCommand / CommandStatus
+U32_MASK = 0xFFFFFFFF
+PROGRESS_INTERVAL_S = 0.2  # progress hook at most 5 times per wall second
+_WAIT_POLL_S = 0.05  # condition waits wake at least this often to check timeouts
+
+ProgressHook = Callable[[int, float | None], None]
+
+
+class _ClientListener(can.Listener):
+    """Adapter from the python-can Notifier to the client."""
+
+    def __init__(self, client: DriveClient) -> None:
+        self._client = client
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self._client._on_bus_message(msg)
+
+    def on_error(self, exc: Exception) -> None:
+        self._client._on_bus_error(exc)
+
+
+class DriveClient:
+    """Commands, acknowledgements, telemetry and drive time over one python-can bus."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        *,
+        clock: ClockMode = "realtime",
+        limits: CommandLimits = CommandLimits(),  # noqa: B008 (frozen, immutable default)
+        codec: Codec | None = None,
+        heartbeat_period_s: float = 0.05,
+        ack_timeout_s: float = 1.0,
+        telemetry_timeout_s: float = 0.5,
+        grant_step_us: int = 50_000,
+        history_s: float = 60.0,
+        progress: ProgressHook | None = None,
+    ) -> None:
+        if clock not in CLOCK_MODES:
+            raise CommandInvalid(f"clock: expected one of {', '.join(CLOCK_MODES)}, "
+                                 f"but got {clock!r}")
+        for name, value in (("heartbeat_period_s", heartbeat_period_s),
+                            ("ack_timeout_s", ack_timeout_s),
+                            ("telemetry_timeout_s", telemetry_timeout_s),
+                            ("grant_step_us", grant_step_us)):
+            if not value > 0:
+                raise CommandInvalid(f"{name}: expected a value > 0, but got {value}")
+        self.bus = bus
+        self.clock: ClockMode = clock
+        self.limits = limits
+        self.codec = codec if codec is not None else Codec()
+        self.heartbeat_period_s = heartbeat_period_s
+        self.ack_timeout_s = ack_timeout_s
+        self.telemetry_timeout_s = telemetry_timeout_s
+        self.grant_step_us = int(grant_step_us)
+        self.progress = progress
+
+        self._transmitter = Transmitter(self.codec)
+        self._receiver = Receiver(self.codec)
+        self._store = TelemetryStore(history_s)
+        self._cond = threading.Condition()
+        self._tx_lock = threading.Lock()
+        self._own_send_lock = threading.Lock()
+        self._listener_lock = threading.RLock()
+        self._listeners: list[can.Listener] = []
+        self._notifier: can.Notifier | None = None
+        self._heartbeat_task: can.broadcastmanager.CyclicSendTaskABC | None = None
+        self._heartbeat_counter = 0
+        self._bench_state = BenchState.IDLE
+        self._started = False
+        self._closed = False
+        # state below is guarded by self._cond
+        self._drive_time: int | None = None
+        self._status_time: int | None = None
+        self._grant_raw: int | None = None  # GrantUntil of the slice being waited for
+        self._grant_done = False
+        self._status: DriveStatusValues | None = None
+        self._last_valid_wall = time.monotonic()
+        self._sequence = 0
+        self._pending: dict[int, tuple[CommandKind, str]] = {}
+        self._acks: dict[int, Ack] = {}
+        self._identity_pages: dict[int, Mapping[str, float]] = {}
+        self._bus_error: Exception | None = None
+        self._last_progress_wall = 0.0
+        self._handlers: dict[str, Callable[[Mapping[str, float]], None]] = {
+            "TelemetryForce": self._on_force, "TelemetryPosition": self._on_position,
+            "TelemetrySpeed": self._on_speed, "TelemetryCurrent": self._on_current,
+            "DriveStatus": self._on_status, "CommandStatus": self._on_command_status,
+            "Identity": self._on_identity,
+        }
+
+    # -- lifecycle -----------------------------------------------------------
+    def start(self) -> DriveClient:
+        """Start receiving and the heartbeat (idempotent)."""
+        if self._closed:
+            raise DriverError("DriveClient is closed; create a new one")
+        if self._started:
+            return self
+        self._started = True
+        self._notifier = can.Notifier(self.bus, [_ClientListener(self)], timeout=_WAIT_POLL_S)
+        first = can.Message(
+            arbitration_id=self.codec.frame_id("Heartbeat"), is_extended_id=False,
+            data=self.codec.encode("Heartbeat", {"BenchState": int(self._bench_state)}, 0),
+        )
+        self._heartbeat_task = self.bus.send_periodic(
+            first, self.heartbeat_period_s, modifier_callback=self._heartbeat_modifier)
+        return self
+
+    def close(self) -> None:
+        """Stop the heartbeat and the notifier (safe to call twice; the bus stays open)."""
+        if self._closed:
+            return
+        self._closed = True
+        task, self._heartbeat_task = self._heartbeat_task, None
+        if task is not None:
+            task.stop()
+            thread = getattr(task, "thread", None)
+            if isinstance(thread, threading.Thread) and thread is not threading.current_thread():
+                thread.join(timeout=2.0)
+        notifier, self._notifier = self._notifier, None
+        if notifier is not None:
+            notifier.stop(timeout=2.0)
+
+    def __enter__(self) -> DriveClient:
+        return self.start()
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    # -- listeners and sending ----------------------------------------------
+    def add_listener(self, listener: can.Listener) -> None:
+        """``listener`` gets every received frame and every frame this client sends."""
+        with self._listener_lock:
+            self._listeners.append(listener)
+
+    def remove_listener(self, listener: can.Listener) -> None:
+        with self._listener_lock:
+            self._listeners.remove(listener)
+
+    def _dispatch(self, msg: can.Message) -> None:
+        with self._listener_lock:
+            for listener in self._listeners:
+                try:
+                    listener.on_message_received(msg)
+                except Exception:  # a broken listener must not stop the bench
+                    log.exception("listener %r failed", listener)
+
+    @staticmethod
+    def _sent_copy(msg: can.Message) -> can.Message:
+        return can.Message(timestamp=time.time(), arbitration_id=msg.arbitration_id,
+                           is_extended_id=msg.is_extended_id, data=bytes(msg.data),
+                           is_rx=False, channel=msg.channel)
+
+    def _send(self, name: str, signals: Mapping[str, float]) -> None:
+        if not self._started or self._closed:
+            raise DriverError("DriveClient is not running: call start() "
+                              "or use it as a context manager")
+        with self._tx_lock:
+            msg = self._transmitter.message(name, signals)
+        lock = getattr(self.bus, "_lock_send_periodic", None) or self._own_send_lock
+        try:
+            with lock:  # the cyclic heartbeat sends under the same lock
+                self.bus.send(msg)
+        except (can.CanError, OSError) as exc:
+            raise BusError(f"cannot send {name} on the CAN bus: {exc}") from exc
+        self._dispatch(self._sent_copy(msg))
+
+    def _heartbeat_modifier(self, msg: can.Message) -> None:
+        try:
+            data = self.codec.encode("Heartbeat", {"BenchState": int(self._bench_state)},
+                                     self._heartbeat_counter)
+            self._heartbeat_counter = (self._heartbeat_counter + 1) % 16
+            msg.data[:] = data
+            self._dispatch(self._sent_copy(msg))
+        except Exception:  # never let the heartbeat thread die
+            log.exception("heartbeat update failed")
+
+    @property
+    def bench_state(self) -> BenchState:
+        return self._bench_state
+
+    @bench_state.setter
+    def bench_state(self, value: BenchState) -> None:
+        self._bench_state = BenchState(value)
+
+    # -- receiving -----------------------------------------------------------
+    def _on_bus_message(self, msg: can.Message) -> None:
+        self._dispatch(msg)
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        try:
+            frame = self._receiver.receive(msg)
+        except Exception:
+            log.exception("cannot decode frame 0x%03X", msg.arbitration_id)
+            return
+        handler = self._handlers.get(frame.name)
+        if frame.signals is None or handler is None:
+            return
+        with self._cond:
+            handler(frame.signals)
+            self._last_valid_wall = time.monotonic()
+            self._cond.notify_all()
+
+    def _on_bus_error(self, exc: Exception) -> None:
+        with self._cond:
+            self._bus_error = exc
+            self._cond.notify_all()
+        time.sleep(_WAIT_POLL_S)  # do not spin on a broken bus
+
+    def _full_u32(self, value: float) -> int:
+        raw = int(value)
+        return raw if self._drive_time is None else extend_u32(raw, self._drive_time)
+
+    def _observe(self, time_us: int) -> None:
+        if self._drive_time is None or time_us > self._drive_time:
+            self._drive_time = time_us
+
+    def _on_force(self, s: Mapping[str, float]) -> None:
+        t = self._full_u32(s["DriveTime"])
+        self._store.force.append(t, s["Force"])
+        self._observe(t)
+
+    def _placed_low(self, s: Mapping[str, float]) -> int | None:
+        if self._drive_time is None:  # cannot place 20-bit times before a full one
+            return None
+        return place_low_bits_scalar(int(s["DriveTimeLow"]), self._drive_time)
+
+    def _on_position(self, s: Mapping[str, float]) -> None:
+        if (t := self._placed_low(s)) is not None:
+            self._store.positions.append(t, s["Position1"], s["Position2"])
+
+    def _on_speed(self, s: Mapping[str, float]) -> None:
+        if (t := self._placed_low(s)) is not None:
+            self._store.speeds.append(t, s["Speed1"], s["Speed2"])
+
+    def _on_current(self, s: Mapping[str, float]) -> None:
+        if (t := self._placed_low(s)) is not None:
+            self._store.currents.append(t, s["Current1"], s["Current2"])
+
+    def _on_status(self, s: Mapping[str, float]) -> None:
+        t = self._full_u32(s["DriveTime"])
+        self._status = DriveStatusValues(
+            state=enum_or_int(DriveState, s["State"]),
+            strategy=enum_or_int(Strategy, s["Strategy"]),
+            fault_bits=int(s["FaultBits"]), last_sequence=int(s["LastSequence"]),
+            drive_time_us=t,
+        )
+        self._store.status.append(t, int(s["State"]), int(s["FaultBits"]))
+        self._status_time = t if self._status_time is None else max(self._status_time, t)
+        if int(s["DriveTime"]) == self._grant_raw:
+            self._grant_done = True
+        self._observe(t)
+
+    def _on_command_status(self, s: Mapping[str, float]) -> None:
+        kind = enum_or_int(CommandKind, s["Kind"])
+        if kind == CommandKind.NONE:
+            return
+        sequence = int(s["Sequence"])
+        reference = self._drive_time if self._drive_time is not None else 0
+        self._acks[sequence] = Ack(
+            sequence=sequence, kind=kind, result=enum_or_int(CommandResult, s["Result"]),
+            applied_time_us=extend_u32(int(s["AppliedTime"]), reference),
+        )
+
+    def _on_identity(self, s: Mapping[str, float]) -> None:
+        self._identity_pages[int(s["Page"])] = dict(s)
+
+    # -- state ---------------------------------------------------------------
+    @property
+    def drive_time_us(self) -> int:
+        """Latest observed drive time (full, unwrapped; 0 before any telemetry)."""
+        with self._cond:
+            return self._drive_time if self._drive_time is not None else 0
+
+    @property
+    def has_drive_time(self) -> bool:
+        with self._cond:
+            return self._drive_time is not None
+
+    @property
+    def status(self) -> DriveStatusValues | None:
+        """Latest DriveStatus, or ``None`` before the first one."""
+        with self._cond:
+            return self._status
+
+    @property
+    def stats(self) -> FrameStats:
+        """Counts of received frames by E2E outcome (refused frames are never used)."""
+        return self._receiver.stats
+
+    def telemetry(self) -> TelemetrySnapshot:
+        """Copy of the recent telemetry (last ``history_s`` seconds) as numpy arrays."""
+        return self._store.snapshot()
+
+    def clear_telemetry(self) -> None:
+        self._store.clear()
+
+    def _check_bus(self) -> None:
+        if self._bus_error is not None:
+            exc, self._bus_error = self._bus_error, None
+            raise BusError(f"CAN bus receive failed: {exc}") from exc
+
+    # -- commands ------------------------------------------------------------
+    def _send_command(self, name: str, signals: Mapping[str, float], kind: CommandKind,
+                      description: str) -> int:
+        with self._cond:
+            sequence = self._sequence
+            self._sequence = (sequence + 1) % SEQUENCE_MODULO
+            self._acks.pop(sequence, None)
+            self._pending[sequence] = (kind, description)
+        self._send(name, {**signals, "Sequence": sequence})
+        return sequence
+
+    def _control(self, request: ControlRequest, strategy: Strategy = Strategy.PARALLEL) -> Ack:
+        label = request.name.lower().replace("_", " ")
+        if request is ControlRequest.SELECT_STRATEGY:
+            label += f" {strategy.label}"
+        sequence = self._send_command("Control", {"Request": int(request),
+                                                  "Strategy": int(strategy)},
+                                      CommandKind.CONTROL, f"Control ({label})")
+        return self.wait_ack(sequence)
+
+    def enable(self) -> Ack:
+        return self._control(ControlRequest.ENABLE)
+
+    def disable(self) -> Ack:
+        return self._control(ControlRequest.DISABLE)
+
+    def clear_fault(self) -> Ack:
+        return self._control(ControlRequest.CLEAR_FAULT)
+
+    def select_strategy(self, strategy: Strategy) -> Ack:
+        try:
+            chosen = Strategy(strategy)
+        except ValueError:
+            valid = ", ".join(f"{s.label} ({int(s)})" for s in Strategy)
+            raise CommandInvalid(f"strategy: expected one of {valid}, "
+                                 f"but got {strategy!r}") from None
+        return self._control(ControlRequest.SELECT_STRATEGY, chosen)
+
+    def command_force(self, amplitude_n: float, frequency_hz: float, phase_deg: float) -> int:
+        """Validate and send a force set-point; returns its sequence number (0..63)."""
+        amplitude_n, frequency_hz, phase_deg = (float(amplitude_n), float(frequency_hz),
+                                                float(phase_deg))
+        self.limits.check(amplitude_n, frequency_hz, phase_deg)
+        # quantise to the DBC resolution without crossing a limit
+        frequency_q = round(frequency_hz, 3)
+        amplitude_q = round(amplitude_n, 1)
+        if amplitude_q > self.limits.max_amplitude_n(frequency_q):
+            amplitude_q = round(amplitude_q - 0.1, 1)
+        phase_q = round(phase_deg, 2) % 360.0
+        return self._send_command(
+            "ForceCommand", {"Amplitude": amplitude_q, "Frequency": frequency_q,
+                             "Phase": phase_q}, CommandKind.FORCE,
+            f"ForceCommand ({amplitude_n:g} N, {frequency_hz:g} Hz, {phase_deg:g} deg)")
+
+    def set_force(self, amplitude_n: float, frequency_hz: float, phase_deg: float) -> Ack:
+        """:meth:`command_force` and :meth:`wait_ack` in one."""
+        return self.wait_ack(self.command_force(amplitude_n, frequency_hz, phase_deg))
+
+    def wait_ack(self, sequence: int, timeout_s: float | None = None, *,
+                 check: bool = True) -> Ack:
+        """Wait for the acknowledgement of ``sequence``; CommandRejected if refused (check)."""
+        timeout = self.ack_timeout_s if timeout_s is None else timeout_s
+        deadline = time.monotonic() + timeout
+        with self._cond:
+            kind, description = self._pending.get(sequence, (None, f"command {sequence}"))
+            while True:
+                ack = self._acks.get(sequence)
+                if ack is not None and (kind is None or ack.kind == kind):
+                    break
+                self._check_bus()
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise TelemetryTimeout(
+                        f"no acknowledgement of {description}, sequence {sequence}, "
+                        f"from the drive within {timeout:g} s")
+                self._cond.wait(min(remaining, _WAIT_POLL_S))
+        if check and not ack.applied:
+            raise CommandRejected(
+                f"the drive refused {description}, sequence {sequence}: {ack.result_name} "
+                f"(result code {int(ack.result)})",
+                reason=ack.result_name, code=int(ack.result))
+        return ack
+
+    # -- identity ------------------------------------------------------------
+    def identity(self, timeout_s: float = 1.0) -> Identity:
+        """Ask for and assemble the drive's identity (three Identity pages)."""
+        with self._cond:
+            self._identity_pages.clear()
+        self._send("IdentityRequest", {})
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while not {0, 1, 2} <= self._identity_pages.keys():
+                self._check_bus()
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    got = sorted(self._identity_pages)
+                    raise TelemetryTimeout(
+                        f"no identity from the drive within {timeout_s:g} s "
+                        f"(expected pages 0, 1, 2, but got {got or 'none'})")
+                self._cond.wait(min(remaining, _WAIT_POLL_S))
+            p0, p1, p2 = (self._identity_pages[i] for i in range(3))
+        return Identity(
+            firmware_version=(int(p0["FirmwareMajor"]), int(p0["FirmwareMinor"]),
+                              int(p0["FirmwarePatch"])),
+            protocol_version=(int(p0["ProtocolMajor"]), int(p0["ProtocolMinor"])),
+            serial_number=int(p1["SerialNumber"]), build_hash=int(p2["BuildHash"]),
+            strategy=enum_or_int(Strategy, p2["StrategyId"]),
+        )
+
+    # -- drive time ----------------------------------------------------------
+    def advance_until(self, drive_time_us: int, *, allow_fault: bool = False) -> int:
+        """Return once the drive's time has reached ``drive_time_us``; returns the drive time.
+
+        lockstep: grants slices of at most ``grant_step_us`` and waits for each
+        end-of-grant DriveStatus; realtime: waits for telemetry. Raises
+        TelemetryTimeout after ``telemetry_timeout_s`` without valid frames and
+        DriveFault when the drive reports State=Fault (unless ``allow_fault``).
+        """
+        target = int(drive_time_us)
+        while True:
+            with self._cond:
+                self._check_fault(allow_fault)
+                now = self._drive_time if self._drive_time is not None else 0
+                known = self._drive_time is not None
+                done = known and now >= target
+                slice_end = min(target, now + self.grant_step_us)
+                self._grant_raw, self._grant_done = slice_end & U32_MASK, False
+            if done:
+                return now
+            if self.clock == "lockstep":
+                self._send("TimeGrant", {"GrantUntil": slice_end & U32_MASK})
+                # end of slice: the drive's end-of-grant DriveStatus (DriveTime == GrantUntil),
+                # or -- once the drive's time is known -- any status at or after it
+                self._wait_for(self._status_reached if known else self._grant_answered,
+                               slice_end, allow_fault)
+            else:
+                self._wait_for(self._time_reached, target, allow_fault)
+            self._report_progress()
+
+    def _status_reached(self, time_us: int) -> bool:
+        return self._grant_done or (self._status_time is not None
+                                    and self._status_time >= time_us)
+
+    def _grant_answered(self, time_us: int) -> bool:
+        return self._grant_done
+
+    def _time_reached(self, time_us: int) -> bool:
+        return self._drive_time is not None and self._drive_time >= time_us
+
+    def _wait_for(self, reached: Callable[[int], bool], time_us: int, allow_fault: bool) -> None:
+        started = time.monotonic()
+        with self._cond:
+            while not reached(time_us):
+                self._check_fault(allow_fault)
+                self._check_bus()
+                idle = time.monotonic() - max(self._last_valid_wall, started)
+                if idle >= self.telemetry_timeout_s:
+                    raise TelemetryTimeout(
+                        f"no telemetry from the drive for {self.telemetry_timeout_s:g} s "
+                        f"(last drive time {format_drive_time(self._drive_time)})")
+                self._cond.wait(min(_WAIT_POLL_S, self.telemetry_timeout_s - idle))
+                if self.progress is not None and self._progress_due():
+                    self._cond.release()
+                    try:
+                        self._report_progress()
+                    finally:
+                        self._cond.acquire()
+
+    def _check_fault(self, allow_fault: bool) -> None:
+        status = self._status
+        if allow_fault or status is None or status.state != DriveState.FAULT:
+            return
+        names = ", ".join(status.fault_names) or "no fault bits set"
+        raise DriveFault(f"the drive reported a fault at drive time "
+                         f"{format_drive_time(status.drive_time_us)}: {names}",
+                         fault_bits=status.fault_bits)
+
+    def _progress_due(self) -> bool:
+        return time.monotonic() - self._last_progress_wall >= PROGRESS_INTERVAL_S
+
+    def _report_progress(self) -> None:
+        if self.progress is None or not self._progress_due():
+            return
+        self._last_progress_wall = time.monotonic()
+        self.progress(self.drive_time_us, self._store.force_amplitude_estimate())
+
+
+__all__ = ["CLOCK_MODES", "Ack", "ClockMode", "DriveClient", "DriveStatusValues", "Identity",
+           "ProgressHook"]

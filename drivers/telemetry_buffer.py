@@ -1,0 +1,159 @@
+"""Bounded in-memory telemetry of the drive client, handed out as numpy arrays.
+
+The client keeps only the recent past (a ring buffer per telemetry stream);
+the MCAP recording is the record of truth. Snapshots are frozen copies.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+Int64Array = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+
+
+class RingColumns:
+    """Fixed-capacity ring of rows ``(time_us, value_1, ..., value_k)``; oldest rows drop off.
+
+    ``append`` is called from the receive thread, ``snapshot`` from any thread.
+    """
+
+    def __init__(self, capacity: int, value_count: int, value_dtype: type = np.float64) -> None:
+        if capacity <= 0:
+            raise ValueError(f"expected a positive capacity, but got {capacity}")
+        self.capacity = capacity
+        self._time = np.zeros(capacity, dtype=np.int64)
+        self._values: npt.NDArray[np.generic] = np.zeros((capacity, value_count),
+                                                         dtype=value_dtype)
+        self._next = 0
+        self._count = 0
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return self._count
+
+    def append(self, time_us: int, *values: float) -> None:
+        with self._lock:
+            index = self._next
+            self._time[index] = time_us
+            self._values[index] = values
+            self._next = (index + 1) % self.capacity
+            self._count = min(self._count + 1, self.capacity)
+
+    def clear(self) -> None:
+        with self._lock:
+            self._next = 0
+            self._count = 0
+
+    def snapshot(self) -> tuple[Int64Array, npt.NDArray[np.generic]]:
+        """Copies of the stored rows in arrival order: ``(time_us, values[n, k])``."""
+        with self._lock:
+            if self._count < self.capacity:
+                order = np.arange(self._count)
+            else:
+                order = (np.arange(self.capacity) + self._next) % self.capacity
+            return self._time[order].copy(), self._values[order].copy()
+
+    def last_values(self, count: int) -> npt.NDArray[np.generic]:
+        """The values of the newest ``count`` rows (fewer if not that many)."""
+        with self._lock:
+            n = min(count, self._count)
+            idx = (np.arange(self._next - n, self._next)) % self.capacity
+            return self._values[idx].copy()
+
+
+@dataclass(frozen=True)
+class ForceSeries:
+    time_us: Int64Array
+    force_n: FloatArray
+
+
+@dataclass(frozen=True)
+class PositionSeries:
+    time_us: Int64Array
+    position1_deg: FloatArray
+    position2_deg: FloatArray
+
+
+@dataclass(frozen=True)
+class SpeedSeries:
+    time_us: Int64Array
+    speed1_rpm: FloatArray
+    speed2_rpm: FloatArray
+
+
+@dataclass(frozen=True)
+class CurrentSeries:
+    time_us: Int64Array
+    current1_a: FloatArray
+    current2_a: FloatArray
+
+
+@dataclass(frozen=True)
+class StatusSeries:
+    time_us: Int64Array
+    state: Int64Array
+    fault_bits: Int64Array
+
+
+@dataclass(frozen=True)
+class TelemetrySnapshot:
+    """Recent telemetry, each stream on the full (unwrapped) drive-time axis in us."""
+
+    force: ForceSeries
+    positions: PositionSeries
+    speeds: SpeedSeries
+    currents: CurrentSeries
+    status: StatusSeries
+
+
+class TelemetryStore:
+    """The client's ring buffers, sized for ``history_s`` seconds of each stream."""
+
+    def __init__(self, history_s: float = 60.0) -> None:
+        if not history_s > 0:
+            raise ValueError(f"expected history_s > 0, but got {history_s}")
+        fast = max(1, int(history_s * 1000))  # 1 ms streams (DBC GenMsgCycleTime)
+        slow = max(1, int(history_s * 100))  # 10 ms streams
+        status = max(1, int(history_s * 50))  # 20 ms DriveStatus (more in lockstep)
+        self.force = RingColumns(fast, 1)
+        self.positions = RingColumns(fast, 2)
+        self.speeds = RingColumns(slow, 2)
+        self.currents = RingColumns(slow, 2)
+        self.status = RingColumns(status * 4, 2, np.int64)
+
+    def clear(self) -> None:
+        for ring in (self.force, self.positions, self.speeds, self.currents, self.status):
+            ring.clear()
+
+    def snapshot(self) -> TelemetrySnapshot:
+        f_t, f_v = self.force.snapshot()
+        p_t, p_v = self.positions.snapshot()
+        s_t, s_v = self.speeds.snapshot()
+        c_t, c_v = self.currents.snapshot()
+        st_t, st_v = self.status.snapshot()
+        return TelemetrySnapshot(
+            force=ForceSeries(f_t, f_v[:, 0].astype(np.float64)),
+            positions=PositionSeries(p_t, p_v[:, 0].astype(np.float64),
+                                     p_v[:, 1].astype(np.float64)),
+            speeds=SpeedSeries(s_t, s_v[:, 0].astype(np.float64), s_v[:, 1].astype(np.float64)),
+            currents=CurrentSeries(c_t, c_v[:, 0].astype(np.float64),
+                                   c_v[:, 1].astype(np.float64)),
+            status=StatusSeries(st_t, st_v[:, 0].astype(np.int64), st_v[:, 1].astype(np.int64)),
+        )
+
+    def force_amplitude_estimate(self, samples: int = 200) -> float | None:
+        """Rough amplitude of the newest ``samples`` force samples: sqrt(2) * RMS about the mean.
+
+        200 samples at 1 kHz span 4 periods at 19..23 Hz; good enough for a progress line,
+        never used for scoring.
+        """
+        values = self.force.last_values(samples)
+        if values.shape[0] < samples // 2:
+            return None
+        column = values[:, 0].astype(np.float64)
+        return float(np.sqrt(2.0) * np.std(column))

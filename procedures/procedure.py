@@ -1,0 +1,129 @@
+"""The procedure contract: a schedule of drive commands plus a scorer over a recording.
+
+A :class:`Procedure` knows two things and nothing about files:
+
+* :meth:`Procedure.run` drives the actuator through its schedule in *drive
+  time*, only through ``ctx.client`` (the drive client's ``advance_until``
+  decides whether waiting means reading telemetry or granting lockstep time),
+  and tells the recorder what it did through ``ctx.event``;
+* :meth:`Procedure.score` judges a :class:`procedures.window.ProcedureWindow`
+  (the part of a recording between its procedure_start and procedure_end
+  events, decoded) against the spec's limits.
+
+Stimulus parameters (levels, settle and observe durations) are frozen
+dataclasses owned by each procedure; acceptance limits live in the spec.
+"""
+
+from __future__ import annotations
+
+import abc
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, ClassVar
+
+if TYPE_CHECKING:
+    from procedures.results import ProcedureResult
+    from procedures.window import ProcedureWindow
+
+
+@dataclass(frozen=True)
+class MeasurementDecl:
+    """A measurement a procedure reports; its limit comes from the spec."""
+
+    name: str
+    unit: str
+    description: str
+    optional: bool = False  # scored only if the spec defines it
+
+
+@dataclass(frozen=True)
+class Progress:
+    """A progress report while a procedure runs (for the terminal, not the record)."""
+
+    procedure: str
+    step: str  # "settle", "step", "observe", ...
+    drive_time_us: int
+    fraction: float  # 0..1 of this procedure's schedule
+
+
+EventSink = Callable[..., Any]  # Recorder.event(kind, drive_time_us=None, **fields)
+ProgressSink = Callable[[Progress], None]
+
+
+def _ignore_progress(_: Progress) -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class ProcedureContext:
+    """What a procedure may touch while it runs.
+
+    ``client`` is a :class:`drivers.client.DriveClient` (typed loosely so this
+    module imports without it); ``event`` is the recorder's ``event`` method;
+    ``spec`` is the loaded spec (procedures may read it, e.g. for the rated
+    frequency, but never write limits into the schedule).
+    """
+
+    client: Any
+    event: EventSink
+    spec: Any = None
+    progress: ProgressSink = _ignore_progress
+
+
+class Procedure(abc.ABC):
+    """One Table 4 procedure: schedule (``run``) and scorer (``score``)."""
+
+    name: ClassVar[str]
+    description: ClassVar[str]
+    measurements: ClassVar[tuple[MeasurementDecl, ...]]
+    parameters_type: ClassVar[type[Any]]
+
+    def __init__(self, parameters: Any | None = None) -> None:
+        if parameters is None:
+            parameters = self.parameters_type()
+        if not isinstance(parameters, self.parameters_type):
+            raise TypeError(
+                f"{self.name}: expected parameters of type {self.parameters_type.__name__}, "
+                f"but got {type(parameters).__name__}"
+            )
+        self.parameters = parameters
+
+    def parameters_dict(self) -> dict[str, Any]:
+        """The stimulus parameters as plain data (recorded in procedure_start)."""
+        return _plain(dataclasses.asdict(self.parameters))
+
+    @classmethod
+    def parameters_from(cls, fields: Mapping[str, Any] | None) -> Any:
+        """Rebuild the stimulus parameters from a recorded procedure_start event.
+
+        Unknown keys are ignored and missing keys take their defaults, so a
+        recording made by an older or newer bench can still be scored.
+        """
+        if not fields:
+            return cls.parameters_type()
+        known = {f.name: f for f in dataclasses.fields(cls.parameters_type)}
+        values: dict[str, Any] = {}
+        for key, value in fields.items():
+            if key in known:
+                values[key] = tuple(value) if isinstance(value, list) else value
+        return cls.parameters_type(**values)
+
+    def measurement_names(self) -> tuple[str, ...]:
+        return tuple(m.name for m in self.measurements)
+
+    @abc.abstractmethod
+    def run(self, ctx: ProcedureContext) -> None:
+        """Drive the actuator through the schedule and record what was done."""
+
+    @abc.abstractmethod
+    def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
+        """Judge the recorded window against the spec (pure: no I/O)."""
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value

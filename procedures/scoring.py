@@ -1,0 +1,344 @@
+"""Score a recording against a spec: a pure function of (MCAP file, spec).
+
+:func:`score_recording` reads everything it needs from the recording itself:
+
+* the procedure windows from the bench events (procedure_start / procedure_end,
+  with each procedure's stimulus parameters);
+* the commands from the recorded frames: ForceCommand frames the bench sent
+  (sequence and values) matched with the drive's CommandStatus frames (result and
+  applied drive time), cross-checked with the command_sent / command_ack events
+  (which also say what each command was for);
+* the drive's reference phase timeline, rebuilt from every applied command;
+* the telemetry (force, load positions, speeds, drive status) in drive time, and
+  the drive times of frames that failed their E2E checks.
+
+Data problems become outcomes, never exceptions: a procedure that did not finish,
+a gap in telemetry, bad frames or a drive fault in a measurement's span, or a
+missing acknowledgement make the affected measurements ERROR with the reason; an
+aborted or unfinished run sets :attr:`ScoredRun.reason`.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from drivers.drive_time import extend_u32
+from drivers.protocol import CommandKind
+from procedures.errors import ProcedureError
+from procedures.procedure import Procedure
+from procedures.registry import UnknownProcedure, procedure_class
+from procedures.results import MeasurementResult, ProcedureResult, ScoredRun
+from procedures.spec_rules import limit_for
+from procedures.window import (
+    US_PER_S,
+    DataQuality,
+    ForceCommandRecord,
+    ProcedureWindow,
+    ReferenceTimeline,
+)
+
+IntArray = npt.NDArray[np.int64]
+FloatArray = npt.NDArray[np.float64]
+
+_USABLE_CHECKS = ("OK", "LOST_BEFORE")
+
+
+@dataclass(frozen=True)
+class _Series:
+    time_us: IntArray
+    columns: Mapping[str, npt.NDArray[Any]]
+
+    def between(self, start_us: int, end_us: int) -> _Series:
+        lo = int(np.searchsorted(self.time_us, start_us, side="left"))
+        hi = int(np.searchsorted(self.time_us, end_us, side="right"))
+        return _Series(self.time_us[lo:hi], {k: v[lo:hi] for k, v in self.columns.items()})
+
+    def col(self, name: str) -> npt.NDArray[Any]:
+        return self.columns[name]
+
+
+def _series(recording: Any, message: str, names: Sequence[str]) -> _Series:
+    arrays = recording.signals(message)
+    t = np.asarray(arrays.drive_time_us, dtype=np.int64)
+    cols = {n: np.asarray(arrays[n]) for n in names}
+    keep = t >= 0
+    if not np.all(np.diff(t[keep]) > 0):  # sort, drop repeated drive times
+        order = np.argsort(t[keep], kind="stable")
+        tk = t[keep][order]
+        first = np.concatenate(([True], np.diff(tk) > 0)) if tk.size else np.zeros(0, bool)
+        return _Series(tk[first], {n: c[keep][order][first] for n, c in cols.items()})
+    return _Series(t[keep], {n: c[keep] for n, c in cols.items()})
+
+
+@dataclass(frozen=True)
+class RecordingData:
+    """Everything scoring needs from one recording, decoded once."""
+
+    force: _Series
+    position: _Series
+    speed: _Series
+    status: _Series
+    commands: tuple[ForceCommandRecord, ...]
+    reference: ReferenceTimeline
+    bad_frame_time_us: IntArray
+    events: tuple[Any, ...]
+    notes: tuple[str, ...]
+
+    @classmethod
+    def load(cls, recording: Any) -> RecordingData:
+        events = tuple(recording.events())
+        commands, notes = _commands(recording, events)
+        force = _series(recording, "TelemetryForce", ("Force",))
+        return cls(
+            force=force,
+            position=_series(recording, "TelemetryPosition", ("Position1", "Position2")),
+            speed=_series(recording, "TelemetrySpeed", ("Speed1", "Speed2")),
+            status=_series(recording, "DriveStatus", ("State", "FaultBits")),
+            commands=commands,
+            reference=ReferenceTimeline.from_commands(commands),
+            bad_frame_time_us=_bad_frame_times(recording, force),
+            events=events,
+            notes=tuple(notes),
+        )
+
+    def window(self, procedure: str, parameters: Mapping[str, Any], start_us: int,
+               end_us: int | None, completed: bool, reason: str,
+               quality: DataQuality | None = None) -> ProcedureWindow:
+        stop = end_us if end_us is not None else start_us
+        f = self.force.between(start_us, stop)
+        p = self.position.between(start_us, stop)
+        s = self.speed.between(start_us, stop)
+        # status from a little before the start, so the state at the start is known
+        st = self.status.between(start_us - 100_000, stop)
+        inside = tuple(c for c in self.commands
+                       if c.sent_us is not None and start_us <= c.sent_us <= stop)
+        bad = self.bad_frame_time_us
+        return ProcedureWindow(
+            procedure=procedure, parameters=dict(parameters), start_us=start_us,
+            end_us=end_us, completed=completed, reason=reason, commands=inside,
+            reference=self.reference,
+            force_time_us=f.time_us, force_n=f.col("Force").astype(np.float64),
+            position_time_us=p.time_us, position1_deg=p.col("Position1").astype(np.float64),
+            position2_deg=p.col("Position2").astype(np.float64),
+            speed_time_us=s.time_us, speed1_rpm=s.col("Speed1").astype(np.float64),
+            speed2_rpm=s.col("Speed2").astype(np.float64),
+            status_time_us=st.time_us, state=st.col("State").astype(np.int64),
+            fault_bits=st.col("FaultBits").astype(np.int64),
+            bad_frame_time_us=bad[(bad >= start_us) & (bad <= stop)],
+            quality=quality or DataQuality(),
+        )
+
+
+def _commands(recording: Any, events: Sequence[Any]) -> tuple[tuple[ForceCommandRecord, ...],
+                                                               list[str]]:
+    """Force commands from the frames, matched with their acks and their events."""
+    notes: list[str] = []
+    tx = recording.signals("ForceCommand")
+    acks = recording.signals("CommandStatus")
+    ack_seq = np.asarray(acks["Sequence"], dtype=np.int64)
+    ack_kind = np.asarray(acks["Kind"], dtype=np.int64)
+    ack_result = np.asarray(acks["Result"], dtype=np.int64)
+    ack_time = np.asarray(acks["AppliedTime"], dtype=np.int64)
+    ack_log = np.asarray(acks.log_time_ns, dtype=np.int64)
+    ack_ref = np.asarray(acks.drive_time_us, dtype=np.int64)
+    sent_events = [e for e in events if e.kind == "command_sent"
+                   and e.fields.get("command") == "force"]
+    ack_events = [e for e in events if e.kind == "command_ack"
+                  and int(e.fields.get("command_kind", -1)) == CommandKind.FORCE]
+    out: list[ForceCommandRecord] = []
+    tx_log = np.asarray(tx.log_time_ns, dtype=np.int64)
+    tx_seq = np.asarray(tx["Sequence"], dtype=np.int64)
+    used_events: set[int] = set()
+    for i in range(len(tx)):
+        seq = int(tx_seq[i])
+        # the drive's first status about this sequence after the frame was sent
+        cand = np.flatnonzero((ack_seq == seq) & (ack_kind == CommandKind.FORCE)
+                              & (ack_log >= tx_log[i]))
+        nxt = np.flatnonzero((tx_seq == seq) & (tx_log > tx_log[i]))
+        if nxt.size:
+            cand = cand[ack_log[cand] < tx_log[nxt[0]]]
+        sent_us = int(tx.drive_time_us[i])
+        applied: int | None = None
+        result: int | None = None
+        if cand.size:
+            k = int(cand[0])
+            result = int(ack_result[k])
+            ref = int(ack_ref[k]) if ack_ref[k] >= 0 else max(sent_us, 0)
+            applied = extend_u32(int(ack_time[k]), ref)
+        event = _match_event(sent_events, seq, int(tx_log[i]), used_events)
+        purpose = str(event.fields.get("purpose", "")) if event is not None else ""
+        ack_event = _match_ack_event(ack_events, seq, event)
+        if result is None and ack_event is not None:
+            result = int(ack_event.fields.get("result", -1))
+            applied = int(ack_event.fields.get("applied_time_us", -1))
+            notes.append(f"command sequence {seq}: acknowledgement taken from the bench "
+                         f"event (no CommandStatus frame recorded)")
+        elif (result is not None and ack_event is not None
+              and int(ack_event.fields.get("applied_time_us", applied)) != applied):
+            notes.append(f"command sequence {seq}: recorded ack time {applied} us differs "
+                         f"from the bench event's {ack_event.fields.get('applied_time_us')} us")
+        out.append(ForceCommandRecord(
+            sequence=seq, amplitude_n=float(tx["Amplitude"][i]),
+            frequency_hz=float(tx["Frequency"][i]), phase_deg=float(tx["Phase"][i]),
+            sent_us=sent_us if sent_us >= 0 else None, applied_us=applied, result=result,
+            purpose=purpose))
+    # commands only known from events (their frame failed E2E or was not recorded)
+    for idx, event in enumerate(sent_events):
+        if idx in used_events:
+            continue
+        f = event.fields
+        seq = int(f.get("sequence", -1))
+        ack_event = _match_ack_event(ack_events, seq, event)
+        notes.append(f"command sequence {seq} ({f.get('purpose', '')}): no valid "
+                     f"ForceCommand frame recorded; values taken from the bench event")
+        out.append(ForceCommandRecord(
+            sequence=seq, amplitude_n=float(f.get("amplitude_n", math.nan)),
+            frequency_hz=float(f.get("frequency_hz", math.nan)),
+            phase_deg=float(f.get("phase_deg", math.nan)), sent_us=event.drive_time_us,
+            applied_us=None if ack_event is None else int(ack_event.fields["applied_time_us"]),
+            result=None if ack_event is None else int(ack_event.fields.get("result", -1)),
+            purpose=str(f.get("purpose", ""))))
+    out.sort(key=lambda c: c.sent_us if c.sent_us is not None else -1)
+    return tuple(out), notes
+
+
+def _match_event(events: Sequence[Any], seq: int, log_ns: int, used: set[int]) -> Any | None:
+    """The first unused command_sent event of ``seq`` logged at or after the frame."""
+    for idx, event in enumerate(events):
+        if idx in used or int(event.fields.get("sequence", -1)) != seq:
+            continue
+        if event.log_time_ns >= log_ns - 1_000_000:  # 1 ms: the two clocks read apart
+            used.add(idx)
+            return event
+    return None
+
+
+def _match_ack_event(events: Sequence[Any], seq: int, sent: Any | None) -> Any | None:
+    if sent is None:
+        return None
+    for event in events:
+        if int(event.fields.get("sequence", -1)) == seq and event.log_time_ns >= sent.log_time_ns:
+            return event
+    return None
+
+
+def _bad_frame_times(recording: Any, force: _Series) -> IntArray:
+    """Drive times (approximate) of received frames that failed their E2E check."""
+    stats = recording.frame_stats.get("rx")
+    if stats is None:
+        return np.zeros(0, dtype=np.int64)
+    bad_total = stats.bad_crc + stats.wrong_length + stats.repeated + stats.out_of_order
+    if bad_total == 0:
+        return np.zeros(0, dtype=np.int64)
+    codec = recording.codec
+    logs: list[int] = []
+    for msg in recording.frames():
+        if not msg.is_rx or msg.is_error_frame or msg.is_remote_frame:
+            continue
+        check = codec.check(int(msg.arbitration_id), bytes(msg.data))
+        if check.name not in _USABLE_CHECKS and check.name != "UNKNOWN_ID":
+            logs.append(int(round(msg.timestamp * 1e9)))
+    if not logs:
+        return np.zeros(0, dtype=np.int64)
+    arrays = recording.signals("TelemetryForce")
+    ref_log = np.asarray(arrays.log_time_ns, dtype=np.int64)
+    ref_drive = np.asarray(arrays.drive_time_us, dtype=np.int64)
+    if ref_log.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    order = np.argsort(ref_log, kind="stable")
+    pos = np.searchsorted(ref_log[order], np.asarray(logs, dtype=np.int64), side="right") - 1
+    return np.sort(ref_drive[order][np.clip(pos, 0, None)])
+
+
+def _incomplete(proc: Procedure, spec: Any, reason: str) -> tuple[MeasurementResult, ...]:
+    return tuple(MeasurementResult.error(proc.name, m.name, limit_for(spec, proc.name, m.name),
+                                         reason) for m in proc.measurements)
+
+
+def _run_reason(events: Sequence[Any], recording: Any) -> str:
+    aborts = [e for e in events if e.kind == "abort"]
+    if aborts:
+        e = aborts[0]
+        why = e.fields.get("reason", "") or "no reason recorded"
+        at = "" if e.drive_time_us is None else f" at drive time {e.drive_time_us / US_PER_S:.3f} s"
+        return f"run aborted{at}: {why}"
+    if not any(e.kind == "run_end" for e in events):
+        trunc = " (recording truncated)" if getattr(recording, "truncated", False) else ""
+        return f"the run did not end: no run_end event{trunc}"
+    return ""
+
+
+def score_procedures(data: RecordingData, spec: Any) -> tuple[ProcedureResult, ...]:
+    """Score every procedure window of the decoded recording."""
+    results: list[ProcedureResult] = []
+    events = data.events
+    for i, start in enumerate(events):
+        if start.kind != "procedure_start":
+            continue
+        name = str(start.fields.get("procedure", ""))
+        end = None
+        for later in events[i + 1:]:
+            if later.kind == "procedure_start":
+                break
+            if later.kind == "procedure_end" and later.fields.get("procedure") == name:
+                end = later
+                break
+        start_us = int(start.drive_time_us or 0)
+        try:
+            cls = procedure_class(name)
+        except UnknownProcedure as exc:
+            results.append(ProcedureResult(name, (), start_us, None, str(exc)))
+            continue
+        proc = cls(cls.parameters_from(start.fields.get("parameters")))
+        end_us = None if end is None or end.drive_time_us is None else int(end.drive_time_us)
+        completed = end is not None and bool(end.fields.get("completed", True))
+        reason = ""
+        if end is None:
+            reason = "the procedure did not finish (no procedure_end event)"
+        elif not completed:
+            reason = f"the procedure did not finish: {end.fields.get('reason', 'unknown')}"
+        if reason or end_us is None:
+            reason = reason or "procedure_end has no drive time"
+            results.append(ProcedureResult(name, _incomplete(proc, spec, reason), start_us,
+                                           end_us, reason))
+            continue
+        window = data.window(name, start.fields.get("parameters") or {}, start_us, end_us,
+                             completed, reason)
+        try:
+            result = proc.score(window, spec)
+        except (ProcedureError, ValueError, ArithmeticError) as exc:
+            why = f"scoring failed: {type(exc).__name__}: {exc}"
+            result = ProcedureResult(name, _incomplete(proc, spec, why), start_us, end_us, why)
+        results.append(result)
+    return tuple(results)
+
+
+def score_recording(recording: Any, spec: Any) -> ScoredRun:
+    """Score ``recording`` (a :class:`bench.recording.reader.Recording` or a path).
+
+    Pure: the same file and spec always give equal results; nothing is written.
+    """
+    if isinstance(recording, (str, Path)):
+        from bench.recording.reader import Recording
+
+        path = str(recording)
+        with Recording.open(recording) as rec:
+            return _score(rec, spec, path)
+    return _score(recording, spec, str(getattr(recording, "path", "")))
+
+
+def _score(rec: Any, spec: Any, path: str) -> ScoredRun:
+    data = RecordingData.load(rec)
+    procedures = score_procedures(data, spec)
+    reason = _run_reason(data.events, rec)
+    if not procedures and not reason:
+        reason = "the recording holds no procedure (no procedure_start event)"
+    return ScoredRun(procedures=procedures, spec_hash=str(getattr(spec, "hash", "")),
+                     recording=path, reason=reason)

@@ -1,0 +1,277 @@
+"""IEEE Std 1057 sine fits, batched over many windows at once (numpy, no per-sample loops).
+
+Model of one window, with ``tau = t - t_center`` in seconds::
+
+    x(tau) = a cos(w tau) + b sin(w tau) + c + sum_h [a_h cos(h w tau) + b_h sin(h w tau)]
+           = A cos(w tau + theta) + c + harmonics,   A = hypot(a, b),  theta = atan2(-b, a)
+
+* three-parameter fit (IEEE 1057, 4.1.3.1): ``w`` known, ``a, b, c`` (and the optional
+  harmonic terms) by linear least squares;
+* four-parameter fit (IEEE 1057, 4.1.3.3): start from the three-parameter fit at the
+  initial frequency, then Gauss-Newton on ``a, b, c, w`` (plus harmonics): each step
+  solves the model linearised in ``w`` (the ``w`` column is ``tau (-a sin + b cos)`` plus
+  the harmonics' terms) for the new linear parameters and the frequency increment.
+
+The optional harmonic terms (nuisance parameters) are an extension of the standard fit:
+gear backlash makes 2nd and 3rd harmonics of a few per cent, and in windows of a few
+periods they leak into the fundamental's estimates unless they are modelled.
+
+Samples need not be uniform: windows are padded to a common length and a mask
+removes the padding, so dropped frames just leave fewer rows in the least-squares
+problem.
+
+Uncertainty model (standard uncertainties, coverage k = 1; callers expand with k = 2):
+the parameter covariance is ``s^2 (J^T J)^-1`` with ``s^2 = RSS / (n - p)`` from the
+residuals of the window and ``J`` the Jacobian at the solution. This assumes white
+residuals; unmodelled harmonics or drifts inflate ``s`` and so widen the uncertainty,
+which is the conservative direction. Amplitude and phase uncertainties follow from
+(a, b) by first-order propagation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+BoolArray = npt.NDArray[np.bool_]
+IntArray = npt.NDArray[np.int64]
+
+TWO_PI = 2.0 * math.pi
+# Gauss-Newton stops when the frequency step moves the phase at the window edge by less
+# than this (rad): far below any phase resolution the bench reports (1e-3 deg ~ 2e-5 rad).
+# GN converges quadratically on clean windows (3-5 steps) but only linearly where the model
+# does not fit (a window straddling a step), hence the generous iteration cap.
+PHASE_STEP_TOLERANCE_RAD = 1e-7
+DEFAULT_MAX_ITERATIONS = 30
+
+
+@dataclass(frozen=True)
+class BatchFit:
+    """Fits of ``B`` windows; every field is an array of length ``B``.
+
+    ``phase_rad`` is theta at tau = 0 (the window's reference time), in (-pi, pi].
+    ``*_u`` are standard uncertainties (k = 1). ``converged`` is False where the
+    Gauss-Newton iteration did not converge or the result is not finite.
+    """
+
+    amplitude: FloatArray
+    phase_rad: FloatArray
+    frequency_hz: FloatArray
+    offset: FloatArray
+    residual_rms: FloatArray
+    amplitude_u: FloatArray
+    phase_u_rad: FloatArray
+    frequency_u_hz: FloatArray
+    offset_u: FloatArray
+    n_samples: IntArray
+    iterations: IntArray
+    converged: BoolArray
+
+
+def _basis(
+    tau: FloatArray, omega: FloatArray, harmonics: tuple[int, ...]
+) -> tuple[FloatArray, list[tuple[int, FloatArray, FloatArray]]]:
+    """Columns (B, L, 3 + 2 H) of the linear model and the per-harmonic (h, cos, sin)."""
+    arg = tau * omega[:, None]
+    c1 = np.cos(arg)
+    s1 = np.sin(arg)
+    cols = [c1, s1, np.ones_like(c1)]
+    harm: list[tuple[int, FloatArray, FloatArray]] = []
+    if harmonics:
+        ch, sh = c1, s1
+        top = max(harmonics)
+        for h in range(2, top + 1):  # angle-addition recurrence: no extra trig calls
+            ch, sh = ch * c1 - sh * s1, sh * c1 + ch * s1
+            if h in harmonics:
+                cols += [ch, sh]
+                harm.append((h, ch, sh))
+    return np.stack(cols, axis=-1), harm
+
+
+def _solve(jac: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Least-squares solution of masked systems: parameters, (J^T J)^-1 and residuals.
+
+    ``jac`` is (B, L, p) with padded rows already zeroed; columns are equilibrated
+    (Jacobi scaling) before solving so the frequency column's scale does not matter.
+    """
+    gram = np.matmul(jac.transpose(0, 2, 1), jac)
+    rhs = np.einsum("blp,bl->bp", jac, x)
+    diag = np.sqrt(np.einsum("bpp->bp", gram))
+    diag = np.where(diag > 0.0, diag, 1.0)
+    scaled = gram / (diag[:, :, None] * diag[:, None, :])
+    eye = np.eye(gram.shape[-1])
+    try:
+        inv_scaled = np.linalg.inv(scaled + 1e-14 * eye)
+    except np.linalg.LinAlgError:  # a singular window (e.g. all padding): pseudo-inverse
+        inv_scaled = np.linalg.pinv(scaled)
+    inv = inv_scaled / (diag[:, :, None] * diag[:, None, :])
+    params = np.einsum("bpq,bq->bp", inv, rhs)
+    resid = x - np.einsum("blp,bp->bl", jac, params)
+    return params, inv, resid
+
+
+def fit_batch(
+    tau_s: FloatArray,
+    values: FloatArray,
+    mask: BoolArray,
+    initial_frequency_hz: FloatArray,
+    *,
+    harmonics: tuple[int, ...] = (),
+    four_parameter: bool = True,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+    max_frequency_shift_hz: FloatArray | float | None = None,
+) -> BatchFit:
+    """Sine fits of ``B`` windows given as padded (B, L) arrays.
+
+    ``tau_s`` are sample times relative to each window's reference time, ``mask``
+    marks real samples (padding is False), ``initial_frequency_hz`` (B,) is the
+    frequency of the three-parameter start (the commanded frequency, an FFT peak ...).
+    A four-parameter fit whose frequency moves more than ``max_frequency_shift_hz``
+    from its start (default: 1 / window span) is reported as not converged.
+    """
+    tau = np.asarray(tau_s, dtype=np.float64)
+    x = np.asarray(values, dtype=np.float64)
+    m = np.asarray(mask, dtype=bool)
+    nb = tau.shape[0]
+    harmonics = tuple(sorted({int(h) for h in harmonics if int(h) >= 2}))
+    w = m.astype(np.float64)
+    xw = np.where(m, x, 0.0)
+    tau = np.where(m, tau, 0.0)
+    omega0 = TWO_PI * np.asarray(initial_frequency_hz, dtype=np.float64).reshape(nb)
+    n = m.sum(axis=1).astype(np.int64)
+    span = np.where(m, tau, np.inf).min(axis=1), np.where(m, tau, -np.inf).max(axis=1)
+    width = np.maximum(span[1] - span[0], 1e-6)
+    half = np.maximum(np.abs(span[0]), np.abs(span[1]))
+    half = np.where(np.isfinite(half), half, 0.0)
+    if max_frequency_shift_hz is None:
+        max_shift = 1.0 / width
+    else:
+        max_shift = np.broadcast_to(np.asarray(max_frequency_shift_hz, dtype=np.float64), (nb,))
+
+    basis, _ = _basis(tau, omega0, harmonics)
+    basis = basis * w[:, :, None]
+    lin, inv, resid = _solve(basis, xw)
+    omega = omega0.copy()
+    iterations = np.zeros(nb, dtype=np.int64)
+    converged = np.ones(nb, dtype=bool)
+    p_lin = basis.shape[-1]
+    if four_parameter:
+        converged[:] = False
+        inv = np.zeros((nb, p_lin + 1, p_lin + 1))
+        active = np.arange(nb)
+        step_limit = math.pi / width  # at most half a cycle of drift across the window
+        for _ in range(max_iterations):
+            if active.size == 0:
+                break
+            t_a, w_a, om = tau[active], w[active], omega[active]
+            cols, harm = _basis(t_a, om, harmonics)
+            a, b = lin[active, 0], lin[active, 1]
+            dcol = t_a * (-a[:, None] * cols[..., 1] + b[:, None] * cols[..., 0])
+            for k, (h, ch, sh) in enumerate(harm):
+                ah, bh = lin[active, 3 + 2 * k], lin[active, 4 + 2 * k]
+                dcol = dcol + h * t_a * (-ah[:, None] * sh + bh[:, None] * ch)
+            jac = np.concatenate([cols, dcol[..., None]], axis=-1) * w_a[:, :, None]
+            sol, inv_a, resid_a = _solve(jac, xw[active])
+            domega = np.clip(sol[:, -1], -step_limit[active], step_limit[active])
+            omega[active] = om + domega
+            lin[active] = sol[:, :-1]
+            inv[active] = inv_a
+            resid[active] = resid_a
+            iterations[active] += 1
+            done = np.abs(domega) * half[active] < PHASE_STEP_TOLERANCE_RAD
+            converged[active[done]] = True
+            active = active[~done]
+        # the last step's linear parameters belong to the model at the pre-step omega; at
+        # convergence the difference is below PHASE_STEP_TOLERANCE_RAD and is ignored.
+
+    dof = np.maximum(n - inv.shape[-1], 1)
+    rss = np.einsum("bl,bl->b", resid, resid)
+    s2 = rss / dof
+    var = np.einsum("bpp->bp", inv) * s2[:, None]
+    a, b = lin[:, 0], lin[:, 1]
+    amp = np.hypot(a, b)
+    safe = np.where(amp > 0.0, amp, 1.0)
+    cov_ab = inv[:, 0, 1] * s2
+    amp_var = (a * a * var[:, 0] + b * b * var[:, 1] + 2.0 * a * b * cov_ab) / safe**2
+    ph_var = (b * b * var[:, 0] + a * a * var[:, 1] - 2.0 * a * b * cov_ab) / safe**4
+    freq = omega / TWO_PI
+    freq_u = np.sqrt(var[:, -1]) / TWO_PI if four_parameter else np.zeros(nb)
+    if four_parameter:
+        converged &= np.abs(freq - omega0 / TWO_PI) <= max_shift
+    enough = n > inv.shape[-1]
+    finite = np.isfinite(amp) & np.isfinite(freq) & np.isfinite(rss)
+    return BatchFit(
+        amplitude=amp,
+        phase_rad=np.arctan2(-b, a),
+        frequency_hz=freq,
+        offset=lin[:, 2],
+        residual_rms=np.sqrt(rss / np.maximum(n, 1)),
+        amplitude_u=np.sqrt(np.maximum(amp_var, 0.0)),
+        phase_u_rad=np.sqrt(np.maximum(ph_var, 0.0)),
+        frequency_u_hz=freq_u,
+        offset_u=np.sqrt(np.maximum(var[:, 2], 0.0)),
+        n_samples=n,
+        iterations=iterations,
+        converged=converged & enough & finite,
+    )
+
+
+@dataclass(frozen=True)
+class SineFit:
+    """One sine fit of a whole record (see :func:`sine_fit`)."""
+
+    amplitude: float
+    phase_rad: float  # theta at the reference time
+    frequency_hz: float
+    offset: float
+    residual_rms: float
+    amplitude_u: float  # standard uncertainties (k = 1)
+    phase_u_rad: float
+    frequency_u_hz: float
+    offset_u: float
+    n_samples: int
+    iterations: int
+    converged: bool
+
+
+def sine_fit(
+    time_us: npt.ArrayLike,
+    values: npt.ArrayLike,
+    initial_frequency_hz: float,
+    *,
+    reference_time_us: int | None = None,
+    harmonics: tuple[int, ...] = (),
+    four_parameter: bool = True,
+    max_iterations: int = DEFAULT_MAX_ITERATIONS,
+) -> SineFit:
+    """Fit one record; the phase is theta at ``reference_time_us`` (default: mid-record).
+
+    Non-finite samples are ignored. Times are drive times in integer microseconds.
+    """
+    t = np.asarray(time_us, dtype=np.int64)
+    x = np.asarray(values, dtype=np.float64)
+    keep = np.isfinite(x)
+    t, x = t[keep], x[keep]
+    if t.size == 0:
+        ref = 0
+    elif reference_time_us is None:
+        ref = int((int(t.min()) + int(t.max())) // 2)
+    else:
+        ref = int(reference_time_us)
+    tau = ((t - ref) / 1e6)[None, :]
+    fit = fit_batch(tau, x[None, :], np.ones_like(tau, dtype=bool),
+                    np.array([initial_frequency_hz], dtype=np.float64),
+                    harmonics=harmonics, four_parameter=four_parameter,
+                    max_iterations=max_iterations)
+    return SineFit(
+        amplitude=float(fit.amplitude[0]), phase_rad=float(fit.phase_rad[0]),
+        frequency_hz=float(fit.frequency_hz[0]), offset=float(fit.offset[0]),
+        residual_rms=float(fit.residual_rms[0]), amplitude_u=float(fit.amplitude_u[0]),
+        phase_u_rad=float(fit.phase_u_rad[0]), frequency_u_hz=float(fit.frequency_u_hz[0]),
+        offset_u=float(fit.offset_u[0]), n_samples=int(fit.n_samples[0]),
+        iterations=int(fit.iterations[0]), converged=bool(fit.converged[0]),
+    )

@@ -1,0 +1,213 @@
+"""Frozen records of the acceptance spec (see :mod:`procedures.spec` for loading).
+
+Tolerance per limit kind (also stated in table4.toml):
+  * two-sided ``low..high``: the half-width (high - low) / 2;
+  * upper limit ``<= high``: high - nominal (nominal = ideal value, default 0);
+  * lower limit ``>= low``: nominal - low (a nominal is then required).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from types import MappingProxyType
+
+from procedures.errors import SpecError
+from procedures.results import Limit, MeasurementResult
+
+TEST_UNCERTAINTY_RATIO = 4.0
+ESTIMATORS = ("peak_abs", "sine_fit_amplitude_max", "sine_fit_settling_time",
+              "sine_fit_steady_error")
+METRICS = ("amplitude", "frequency", "offset", "phase")
+FITS = ("four_parameter", "three_parameter")
+BAND_CENTERS = ("command", "final_value")
+OVERRIDE_FIELDS = ("limit_low", "limit_high", "uncertainty")
+
+
+@dataclass(frozen=True)
+class Band:
+    """The band that counts as settled: center +- half_width (metric units)."""
+
+    half_width: float
+    unit: str
+    center: str  # "final_value" | "command"
+
+
+@dataclass(frozen=True)
+class RegressionRule:
+    """When a candidate's value is worse than the baseline's by too much (bench compare)."""
+
+    worse_by: float
+    relative: bool = False
+    unit: str = ""
+
+    def worsening(self, limit: Limit, baseline: float, candidate: float) -> float:
+        """How much worse the candidate is (positive = worse), in the rule's terms."""
+        if limit.low is not None and limit.high is not None:
+            mid = (limit.low + limit.high) / 2.0
+            delta = abs(candidate - mid) - abs(baseline - mid)
+        elif limit.high is not None:
+            delta = candidate - baseline
+        else:
+            delta = baseline - candidate
+        if self.relative:
+            return delta / abs(baseline) if baseline != 0 else (math.inf if delta > 0 else 0.0)
+        return delta
+
+    def is_regression(self, limit: Limit, baseline: float, candidate: float) -> bool:
+        return self.worsening(limit, baseline, candidate) > self.worse_by
+
+    def describe(self) -> str:
+        if self.relative:
+            return f"worse by more than {100 * self.worse_by:g} %"
+        return f"worse by more than {self.worse_by:g} {self.unit}".rstrip()
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    min_fill: float = 0.8
+    max_gap_s: float = 0.02
+    harmonics: tuple[int, ...] = (2, 3)
+
+
+@dataclass(frozen=True)
+class MeasurementSpec:
+    """One limit of the spec and how its value is measured."""
+
+    procedure: str
+    name: str
+    description: str
+    signal: str  # "Message.Signal" of the DBC
+    estimator: str
+    limit: Limit
+    uncertainty: float  # declared (expanded, k = 2), in the limit's unit
+    regression: RegressionRule
+    minus: str | None = None  # signal subtracted from ``signal``
+    metric: str | None = None
+    four_parameter: bool = True
+    harmonics: tuple[int, ...] = (2, 3)
+    window_s: float | None = None
+    hop_s: float | None = None
+    span_s: tuple[float, float] = (0.0, 0.0)
+    final_span_s: tuple[float, float] | None = None
+    band: Band | None = None
+    relative: bool = False
+    lag_correction: bool = True
+    nominal: float = 0.0
+    target: float = 0.0
+    period: float | None = None
+    scale: float = 1.0
+    resolution: float = 0.0
+    remove_mean: bool = False
+
+    @property
+    def key(self) -> str:
+        return f"{self.procedure}.{self.name}"
+
+    @property
+    def unit(self) -> str:
+        return self.limit.unit
+
+    @property
+    def informational(self) -> bool:
+        return self.limit.informational
+
+    @property
+    def tolerance(self) -> float:
+        """Tolerance of the limit (see the module docstring for the definition per kind)."""
+        return limit_tolerance(self.limit, self.nominal)
+
+    @property
+    def test_uncertainty_ratio(self) -> float:
+        return self.tolerance / self.uncertainty if self.uncertainty > 0 else math.inf
+
+    def judging_uncertainty(self, computed: float) -> float:
+        """The uncertainty a result is judged with: max(declared, computed from the data)."""
+        if not math.isfinite(computed):
+            return self.uncertainty
+        return max(self.uncertainty, abs(computed))
+
+    def result(self, value: float | None, computed_uncertainty: float, *, ok: bool = True,
+               reason: str = "", details: Mapping[str, float] | None = None,
+               name: str | None = None) -> MeasurementResult:
+        """A judged MeasurementResult (ERROR with ``reason`` if not ``ok``)."""
+        label = name or self.name
+        if not ok or value is None:
+            return MeasurementResult.error(self.procedure, label, self.limit,
+                                           reason or "no value could be measured")
+        res = MeasurementResult.judged(self.procedure, label, value, self.limit,
+                                       self.judging_uncertainty(computed_uncertainty), details)
+        if reason and not res.reason:
+            res = replace(res, reason=reason)
+        return res
+
+
+@dataclass(frozen=True)
+class ProcedureSpec:
+    name: str
+    description: str
+    parameters: Mapping[str, float | tuple[float, ...]]
+    measurements: tuple[MeasurementSpec, ...]
+
+    def measurement(self, name: str) -> MeasurementSpec:
+        for m in self.measurements:
+            if m.name == name:
+                return m
+        valid = ", ".join(m.name for m in self.measurements)
+        raise SpecError(f"procedure {self.name!r} has no measurement {name!r}; "
+                        f"expected one of: {valid}")
+
+    def parameter(self, name: str) -> float | tuple[float, ...]:
+        if name not in self.parameters:
+            raise SpecError(f"spec.procedures.{self.name}.parameters: expected a key {name!r}, "
+                            f"but the keys are: {', '.join(sorted(self.parameters))}")
+        return self.parameters[name]
+
+
+@dataclass(frozen=True)
+class Spec:
+    name: str
+    title: str
+    source: str
+    rated_frequency_hz: float
+    band_low_hz: float
+    band_high_hz: float
+    analysis: AnalysisSettings
+    procedures: tuple[ProcedureSpec, ...]
+    path: str
+    file_hash: str  # sha256 of the file bytes
+    overrides: Mapping[str, float] = field(default_factory=lambda: MappingProxyType({}))
+
+    @property
+    def hash(self) -> str:
+        """sha256 of the file bytes; with overrides, of the bytes plus the overrides."""
+        if not self.overrides:
+            return self.file_hash
+        extra = json.dumps(dict(sorted(self.overrides.items())), sort_keys=True)
+        return hashlib.sha256(f"{self.file_hash}\n{extra}".encode()).hexdigest()
+
+    def procedure(self, name: str) -> ProcedureSpec:
+        for p in self.procedures:
+            if p.name == name:
+                return p
+        valid = ", ".join(p.name for p in self.procedures)
+        raise SpecError(f"the spec has no procedure {name!r}; expected one of: {valid}")
+
+    def measurement(self, procedure: str, name: str) -> MeasurementSpec:
+        return self.procedure(procedure).measurement(name)
+
+    @property
+    def measurements(self) -> tuple[MeasurementSpec, ...]:
+        return tuple(m for p in self.procedures for m in p.measurements)
+
+
+def limit_tolerance(limit: Limit, nominal: float = 0.0) -> float:
+    if limit.low is not None and limit.high is not None:
+        return (limit.high - limit.low) / 2.0
+    if limit.high is not None:
+        return limit.high - nominal
+    assert limit.low is not None
+    return nominal - limit.low

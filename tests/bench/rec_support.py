@@ -1,0 +1,102 @@
+"""Frames for the recording tests: real protocol frames from drivers.codec.Transmitter.
+
+Not a test module (no ``test_`` prefix); imported by tests/bench/test_rec_*.py.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import can
+
+from drivers.codec import Codec, Transmitter
+
+U32 = 1 << 32
+LOW20 = (1 << 20) - 1
+
+
+@dataclass(frozen=True)
+class FrameSet:
+    frames: tuple[can.Message, ...]
+    corrupted: int  # frames altered after encoding (bad CRC / wrong length / unknown id)
+
+
+def telemetry_frames(codec: Codec, periods: int, *, t0: float = 1_700_000_000.0,
+                     drive_t0_us: int = U32 - 150_000, corrupt: bool = True) -> FrameSet:
+    """``periods`` ms of drive traffic (rx) plus some bench commands (tx).
+
+    Drive time starts 150 ms before the u32 wrap so unwrapping is exercised.
+    With ``corrupt``, some frames get a flipped byte, a wrong length, an
+    unknown or extended ID, or are sent twice (repeated counter).
+    """
+    drive = Transmitter(codec)
+    bench = Transmitter(codec)
+    frames: list[can.Message] = []
+    corrupted = 0
+
+    def add(msg: can.Message, t: float, rx: bool) -> None:
+        msg.timestamp = t
+        msg.is_rx = rx
+        frames.append(msg)
+
+    for k in range(periods):
+        t_us = drive_t0_us + 1000 * k
+        t = t0 + k * 1e-3
+        force = 800.0 * math.sin(2 * math.pi * 21.5 * k * 1e-3)
+        add(drive.message("TelemetryForce", {"DriveTime": t_us % U32, "Force": round(force, 1)}),
+            t, True)
+        add(drive.message("TelemetryPosition", {
+            "DriveTimeLow": t_us & LOW20, "Position1": (k * 7.3) % 359.0,
+            "Position2": (k * 7.3 + 90) % 359.0}), t + 20e-6, True)
+        if k % 10 == 0:
+            add(drive.message("TelemetrySpeed", {"DriveTimeLow": t_us & LOW20,
+                                                 "Speed1": 1290.25, "Speed2": -1290.5}),
+                t + 40e-6, True)
+            add(drive.message("TelemetryCurrent", {"DriveTimeLow": t_us & LOW20,
+                                                   "Current1": 1.234, "Current2": -0.5}),
+                t + 60e-6, True)
+        if k % 20 == 0:
+            add(drive.message("DriveStatus", {"State": 2, "Strategy": 1, "DriveTime": t_us % U32,
+                                              "LastSequence": 3}), t + 80e-6, True)
+        if k % 50 == 0:
+            add(bench.message("Heartbeat", {"BenchState": 1}), t + 100e-6, False)
+            add(drive.message("CommandStatus", {"Sequence": 3, "Kind": 2, "Result": 0,
+                                                "AppliedTime": t_us % U32}), t + 120e-6, True)
+        if k == 5:
+            add(bench.message("ForceCommand", {"Sequence": 3, "Amplitude": 300.0,
+                                               "Frequency": 21.5, "Phase": 180.0}),
+                t + 140e-6, False)
+            for page, sig in ((0, {"FirmwareMajor": 1, "FirmwareMinor": 4, "FirmwarePatch": 2,
+                                   "ProtocolMajor": 1, "ProtocolMinor": 0}),
+                              (1, {"SerialNumber": 123456}),
+                              (2, {"BuildHash": 0xDEADBEEF, "StrategyId": 1})):
+                add(drive.message("Identity", {"Page": page, **sig}), t + 160e-6 + page * 1e-6,
+                    True)
+        if corrupt and k % 97 == 13:
+            bad = drive.message("TelemetryForce", {"DriveTime": t_us % U32, "Force": 1.0})
+            data = bytearray(bad.data)
+            data[4] ^= 0x40  # flipped bit: CRC fails
+            bad.data = data
+            add(bad, t + 200e-6, True)
+            corrupted += 1
+        if corrupt and k % 131 == 7:
+            short = drive.message("TelemetrySpeed", {"DriveTimeLow": 1, "Speed1": 0, "Speed2": 0})
+            short.data = short.data[:5]
+            short.dlc = 5
+            add(short, t + 220e-6, True)
+            add(can.Message(arbitration_id=0x7F0, data=b"\x01\x02", is_extended_id=False),
+                t + 240e-6, True)
+            add(can.Message(arbitration_id=0x18FF0010, data=bytes(8), is_extended_id=True),
+                t + 260e-6, True)
+            corrupted += 3
+        if corrupt and k % 211 == 100:
+            again = frames[-1]
+            add(can.Message(arbitration_id=again.arbitration_id, data=again.data,
+                            is_extended_id=False, dlc=again.dlc), t + 280e-6, True)
+            corrupted += 1
+    return FrameSet(frames=tuple(frames), corrupted=corrupted)
+
+
+def raw_payload(msg: can.Message) -> bytes:
+    return bytes(msg.data)

@@ -1,0 +1,210 @@
+"""Report formats over synthetic run records: registry, terminal, md, junit, json, html."""
+
+from __future__ import annotations
+
+import base64
+import io
+import json
+import re
+import xml.etree.ElementTree as ET
+from html.parser import HTMLParser
+from pathlib import Path
+
+import jsonschema
+import numpy as np
+import pytest
+
+from bench.errors import UsageError
+from bench.reports import REPORT_FORMATS, parse_formats, report_writer, write_reports
+from bench.reports.html import FigureImage, render_html
+from bench.reports.junit import render_junit
+from bench.reports.markdown import render_markdown
+from bench.reports.plots import Band, Marker, Panel, Series, placeholder_png, render_panels
+from bench.reports.terminal import render_terminal, write_terminal
+from bench.run_record import RunRecord, load_schema
+from procedures.results import Limit, MeasurementResult, ProcedureResult, ScoredRun
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def record() -> RunRecord:
+    settle = Limit(high=0.5, unit="s")
+    error = Limit(low=-5.0, high=5.0, unit="%")
+    info = Limit(high=40.0, unit="rpm", informational=True)
+    procedures = (
+        ProcedureResult("amplitude_step", (
+            MeasurementResult.judged("amplitude_step", "settling_time", 0.31, settle, 0.01),
+            MeasurementResult.judged("amplitude_step", "amplitude_error", 5.3, error, 0.1),
+        ), 1_000_000, 4_000_000),
+        ProcedureResult("phase_step", (
+            MeasurementResult.judged("phase_step", "settling_time", 0.495, settle, 0.01),
+            MeasurementResult.error("phase_step", "phase_error", error, "telemetry gap"),
+        ), 4_000_000, 7_000_000),
+        ProcedureResult("synchronization", (
+            MeasurementResult.judged("synchronization", "speed_difference", 55.0, info, 1.0),
+        ), 7_000_000, 9_000_000),
+        ProcedureResult("frequency_accuracy", (), 9_000_000, 9_100_000, reason="aborted"),
+    )
+    scored = ScoredRun(procedures, spec_hash="cd" * 32, recording="logs/demo.mcap")
+    return RunRecord.from_scored(scored, {"dut": {"serial": "SN-1", "strategy": "parallel"}})
+
+
+EXPECTED = {  # (procedure, measurement) -> verdict text that must appear
+    ("amplitude_step", "settling_time"): "PASS",
+    ("amplitude_step", "amplitude_error"): "FAIL",
+    ("phase_step", "settling_time"): "INCONCLUSIVE",
+    ("phase_step", "phase_error"): "ERROR",
+    ("synchronization", "speed_difference"): "FAIL (info)",
+}
+
+
+def test_registry_names_and_unknown_format() -> None:
+    assert set(REPORT_FORMATS) == {"terminal", "json", "junit", "html", "md"}
+    assert parse_formats("terminal, JSON,json") == ("terminal", "json")
+    assert parse_formats(["md", "junit,html"]) == ("md", "junit", "html")
+    with pytest.raises(UsageError, match=r"terminal, json, junit, html, md.*'pdf'"):
+        parse_formats("json,pdf")
+    with pytest.raises(UsageError, match="at least one"):
+        parse_formats(" , ")
+    assert callable(report_writer("junit"))
+
+
+def test_terminal_has_every_measurement_aligned_and_plain() -> None:
+    text = render_terminal(record())
+    assert "\x1b[" not in text
+    lines = text.splitlines()
+    header = next(i for i, line in enumerate(lines) if line.startswith("procedure"))
+    rows = lines[header + 2: header + 2 + 6]
+    verdict_column = lines[header].index("verdict")
+    for (procedure, name), verdict in EXPECTED.items():
+        row = next(r for r in rows if r.startswith(procedure) and f" {name} " in r)
+        assert row[verdict_column:].startswith(verdict), row
+    assert any("frequency_accuracy" in r and "aborted" in r for r in rows)
+    assert "<= 0.5 s" in text and "±0.01" in text and "5.3 %" in text
+    assert lines[-1].startswith("ERROR: 1 passed, 2 failed, 1 inconclusive, 1 errors")
+
+
+def test_terminal_colours_only_a_tty(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    class Tty(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    monkeypatch.delenv("NO_COLOR", raising=False)
+    plain, tty = io.StringIO(), Tty()
+    assert write_terminal(record(), None, tmp_path, stream=plain) is None
+    write_terminal(record(), None, tmp_path, stream=tty)
+    assert "\x1b[" not in plain.getvalue()
+    assert "\x1b[31m" in tty.getvalue()  # FAIL in red
+    assert re.sub(r"\x1b\[[0-9;]*m", "", tty.getvalue()) == plain.getvalue()
+    monkeypatch.setenv("NO_COLOR", "1")
+    no_colour = Tty()
+    write_terminal(record(), None, tmp_path, stream=no_colour)
+    assert "\x1b[" not in no_colour.getvalue()
+
+
+def test_markdown_has_every_measurement() -> None:
+    text = render_markdown(record())
+    for (procedure, name), verdict in EXPECTED.items():
+        row = next(r for r in text.splitlines()
+                   if r.startswith(f"| {procedure} | {name} |"))
+        assert f" {verdict} |" in row
+    assert text.startswith("## ")
+    assert "ERROR" in text.splitlines()[0]
+
+
+def test_junit_counts_and_failure_numbers(tmp_path: Path) -> None:
+    path = report_writer("junit")(record(), None, tmp_path)
+    assert path is not None and path.name == "demo.junit.xml"
+    root = ET.parse(path).getroot()
+    assert root.tag == "testsuites"
+    suites = {s.get("name"): s for s in root.findall("testsuite")}
+    assert list(suites) == ["amplitude_step", "phase_step", "synchronization",
+                            "frequency_accuracy"]
+    assert (root.get("tests"), root.get("failures"), root.get("errors")) == ("6", "2", "2")
+    amplitude = suites["amplitude_step"]
+    assert (amplitude.get("tests"), amplitude.get("failures")) == ("2", "1")
+    failure = amplitude.find("testcase[@name='amplitude_error']/failure")
+    assert failure is not None and failure.get("type") == "FAIL"
+    assert "5.3 %" in (failure.text or "") and "-5..5 %" in (failure.text or "")
+    phase = suites["phase_step"]
+    inconclusive = phase.find("testcase[@name='settling_time']/failure")
+    assert inconclusive is not None and inconclusive.get("type") == "inconclusive"
+    error = phase.find("testcase[@name='phase_error']/error")
+    assert error is not None and "telemetry gap" in (error.get("message") or "")
+    info = suites["synchronization"].find("testcase")
+    assert info is not None and info.find("failure") is None
+    assert "informational: FAIL" in (info.findtext("system-out") or "")
+    aborted = suites["frequency_accuracy"].find("testcase[@name='procedure']/error")
+    assert aborted is not None and aborted.get("message") == "aborted"
+    assert suites["amplitude_step"].get("time") == "3.000"
+
+
+def test_junit_run_level_reason_is_an_error() -> None:
+    base = record()
+    from dataclasses import replace
+
+    root = render_junit(replace(base, reason="SIGTERM: aborted")).getroot()
+    assert root.get("errors") == "3"
+    run = root.find("testsuite[@name='run']/testcase/error")
+    assert run is not None and run.get("message") == "SIGTERM: aborted"
+
+
+def test_json_report_follows_schema(tmp_path: Path) -> None:
+    path = report_writer("json")(record(), None, tmp_path)
+    assert path is not None
+    data = json.loads(path.read_text(encoding="utf-8"))
+    jsonschema.validate(data, load_schema())
+    assert RunRecord.from_dict(data) == record()
+
+
+class _Images(HTMLParser):
+    def __init__(self) -> None:
+        super().__init__()
+        self.sources: list[str] = []
+        self.tags: list[str] = []
+
+    def handle_starttag(self, tag: str, attrs: list[tuple[str, str | None]]) -> None:
+        self.tags.append(tag)
+        if tag == "img":
+            self.sources.append(dict(attrs).get("src") or "")
+
+
+def decoded_pngs(text: str) -> list[bytes]:
+    parser = _Images()
+    parser.feed(text)
+    prefix = "data:image/png;base64,"
+    assert all(src.startswith(prefix) for src in parser.sources), "images must be data URIs"
+    return [base64.b64decode(src[len(prefix):], validate=True) for src in parser.sources]
+
+
+def test_html_embeds_plots_as_png_data_uris() -> None:
+    t = np.linspace(0.0, 1.0, 500)
+    panel = Panel("force (N)", series=[Series("force", t, 300 * np.cos(2 * np.pi * 21.5 * t))],
+                  bands=[Band("commanded", t, 0.0, 300.0)],
+                  markers=[Marker("applied", 0.5)])
+    figures = [FigureImage("amplitude_step", "force", render_panels([panel], "step")),
+               FigureImage("phase_step", "estimates", None, "signal missing"),
+               FigureImage("", "overview", placeholder_png("no data"))]
+    text = render_html(record(), figures)
+    pngs = decoded_pngs(text)
+    assert len(pngs) == 2 and all(p.startswith(PNG_MAGIC) for p in pngs)
+    assert "signal missing" in text
+    assert "<link" not in text and "<script" not in text  # self-contained
+    for procedure, name in EXPECTED:
+        assert procedure in text and name in text
+
+
+def test_write_reports_without_a_recording(tmp_path: Path) -> None:
+    out = io.StringIO()
+    import sys
+
+    saved, sys.stdout = sys.stdout, out
+    try:
+        written = write_reports("terminal,json,junit,html,md", record(), None, tmp_path)
+    finally:
+        sys.stdout = saved
+    assert [p.name for p in written] == ["demo.json", "demo.junit.xml", "demo.html", "demo.md"]
+    assert "amplitude_error" in out.getvalue()
+    html_text = (tmp_path / "demo.html").read_text(encoding="utf-8")
+    assert decoded_pngs(html_text) == []
+    assert "no plots" in html_text

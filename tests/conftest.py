@@ -1,0 +1,67 @@
+"""Suite-wide guard: a test must not leave threads or python-can virtual buses behind.
+
+After each test, threads that were started during it and are still alive after
+a grace period fail the test when they are non-daemon, or are python-can
+Notifier / cyclic-send threads (daemon threads that outlive their owner keep
+reading or writing a bus). Virtual-bus endpoints (``can.interfaces.virtual``)
+opened during the test and not shut down fail it too.
+"""
+
+from __future__ import annotations
+
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+# The test directories mirror the package names (tests/drivers, tests/bench, ...) and
+# have no __init__.py, so pytest's default "prepend" import mode puts tests/ on
+# sys.path, where e.g. tests/drivers would become a namespace package "drivers"
+# shadowing the real one (the editable install's finder comes after sys.path).
+# The project root first on sys.path makes the real, regular packages win.
+PROJECT_ROOT = str(Path(__file__).resolve().parent.parent)
+if PROJECT_ROOT not in sys.path:
+    sys.path.insert(0, PROJECT_ROOT)
+
+import can.interfaces.virtual as virtual_interface  # noqa: E402
+import pytest  # noqa: E402
+
+pytest_plugins = ("pytester",)
+
+PYTHON_CAN_THREAD_PREFIXES = ("Notifier for bus", "Cyclic send task")
+LEAK_GRACE_S = 2.0  # longer than python-can's stop/join paths (Notifier timeout <= 1 s)
+
+
+def _suspect(thread: threading.Thread) -> bool:
+    return thread.is_alive() and (
+        not thread.daemon or thread.name.startswith(PYTHON_CAN_THREAD_PREFIXES)
+    )
+
+
+def _virtual_endpoints() -> dict[str, int]:
+    with virtual_interface.channels_lock:
+        return {str(ch): len(queues) for ch, queues in virtual_interface.channels.items()}
+
+
+@pytest.fixture(autouse=True)
+def no_leaked_threads_or_buses() -> Iterator[None]:
+    threads_before = set(threading.enumerate())
+    buses_before = _virtual_endpoints()
+    yield
+    deadline = time.monotonic() + LEAK_GRACE_S
+    while True:
+        leaked = [t for t in threading.enumerate() if t not in threads_before and _suspect(t)]
+        if not leaked or time.monotonic() >= deadline:
+            break
+        time.sleep(0.02)
+    buses = {ch: n - buses_before.get(ch, 0) for ch, n in _virtual_endpoints().items()
+             if n > buses_before.get(ch, 0)}
+    problems = []
+    if leaked:
+        problems.append("threads still running: " + ", ".join(sorted(t.name for t in leaked)))
+    if buses:
+        problems.append("virtual buses not shut down: "
+                        + ", ".join(f"{ch!r} x{n}" for ch, n in sorted(buses.items())))
+    if problems:
+        pytest.fail("test leaked " + "; ".join(problems), pytrace=False)

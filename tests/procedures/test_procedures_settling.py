@@ -1,0 +1,141 @@
+"""Settling times of synthetic steps, with the windows table4.toml uses.
+
+Truth: an exponential approach with time constant tau enters a band of half-width b
+around its final value at tau ln(|step| / b) after the step. Records carry noise,
+harmonics, offset, quantisation and dropped frames (see procedures.synthetic_force).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from procedures.errors import SignalAnalysisError
+from procedures.signal_analysis import settling_time, sliding_sine_fit
+from procedures.spec import load_spec
+from procedures.synthetic_force import Step, SyntheticForce
+
+APPLIED = 2_000_000  # drive time of the acknowledged step, us
+TOLERANCE_S = 0.010  # issue 5: settling time within 10 ms of the truth
+
+
+def _settle(truth: SyntheticForce, procedure: str, step: Step) -> tuple[float, float, float]:
+    """(measured, truth, uncertainty) of the settling time with the spec's settings."""
+    m = load_spec().measurement(procedure, "settling_time")
+    assert m.band is not None and m.window_s and m.hop_s and m.final_span_s and m.metric
+    t, x = truth.sample()
+    end = APPLIED + round(m.span_s[1] * 1e6)
+    fits = sliding_sine_fit(t, x, window_s=m.window_s, hop_s=m.hop_s,
+                            start_us=APPLIED - 500_000, end_us=end + 500_000,
+                            reference=truth.reference_phase_rad, harmonics=m.harmonics)
+    est = settling_time(fits, m.metric, applied_us=APPLIED, end_us=end,  # type: ignore[arg-type]
+                        band_half_width=m.band.half_width,
+                        final_start_us=APPLIED + round(m.final_span_s[0] * 1e6))
+    assert est.ok, est.reason
+    assert est.value is not None and est.details["settled"] == 1.0
+    expected = (step.settled_at_us(m.band.half_width) - APPLIED) / 1e6
+    return est.value, expected, est.uncertainty
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("tau", [0.06, 0.1, 0.15])
+def test_amplitude_step_settling_within_10_ms(seed: int, tau: float) -> None:
+    step = Step(500.0, 800.0, APPLIED, tau)
+    truth = SyntheticForce(amplitude=step, noise_rms_n=5.0, seed=seed)
+    measured, expected, u = _settle(truth, "amplitude_step", step)
+    assert abs(measured - expected) <= TOLERANCE_S, (measured, expected)
+    assert 0 < u < 0.02  # within the spec's declared 20 ms
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("tau", [0.06, 0.1, 0.15])
+def test_frequency_step_settling_within_10_ms(seed: int, tau: float) -> None:
+    step = Step(21.5, 22.5, APPLIED, tau)
+    truth = SyntheticForce(frequency=step, noise_rms_n=8.0, seed=seed)
+    measured, expected, _ = _settle(truth, "frequency_step", step)
+    assert abs(measured - expected) <= TOLERANCE_S, (measured, expected)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+@pytest.mark.parametrize("tau", [0.06, 0.1, 0.15])
+def test_phase_step_settling_within_10_ms(seed: int, tau: float) -> None:
+    step = Step(0.0, 180.0, APPLIED, tau)
+    truth = SyntheticForce(phase_deg=step, noise_rms_n=8.0, seed=seed)
+    measured, expected, _ = _settle(truth, "phase_step", step)
+    assert abs(measured - expected) <= TOLERANCE_S, (measured, expected)
+
+
+def _amplitude_fits(truth: SyntheticForce, end_us: int):  # type: ignore[no-untyped-def]
+    t, x = truth.sample()
+    return sliding_sine_fit(t, x, window_s=0.1, hop_s=0.005, start_us=APPLIED - 200_000,
+                            end_us=end_us + 100_000, reference=truth.reference_phase_rad,
+                            harmonics=(2, 3))
+
+
+def test_not_settled_is_a_lower_bound_not_an_error() -> None:
+    step = Step(500.0, 800.0, APPLIED, 1.0)  # tau 1 s: still 40 N away after 2 s
+    end = APPLIED + 2_000_000
+    fits = _amplitude_fits(SyntheticForce(amplitude=step, noise_rms_n=5.0), end)
+    est = settling_time(fits, "amplitude", applied_us=APPLIED, end_us=end,
+                        band_half_width=15.0, band_center=800.0)
+    assert est.ok and est.details["settled"] == 0.0
+    assert est.value == pytest.approx(2.0)
+    assert "did not settle" in est.reason
+
+
+def test_settling_band_around_the_command() -> None:
+    step = Step(500.0, 800.0, APPLIED, 0.1)
+    end = APPLIED + 2_000_000
+    fits = _amplitude_fits(SyntheticForce(amplitude=step, noise_rms_n=5.0), end)
+    est = settling_time(fits, "amplitude", applied_us=APPLIED, end_us=end,
+                        band_half_width=15.0, band_center=800.0)
+    assert est.ok and est.value is not None
+    assert abs(est.value - (step.settled_at_us(15.0) - APPLIED) / 1e6) <= TOLERANCE_S
+
+
+def test_gap_in_observation_is_an_error_outcome() -> None:
+    step = Step(500.0, 800.0, APPLIED, 0.1)
+    truth = SyntheticForce(amplitude=step, noise_rms_n=5.0)
+    t, x = truth.sample()
+    keep = (t < APPLIED + 700_000) | (t > APPLIED + 760_000)  # 60 ms hole
+    end = APPLIED + 2_000_000
+    fits = sliding_sine_fit(t[keep], x[keep], window_s=0.1, hop_s=0.005,
+                            start_us=APPLIED - 200_000, end_us=end + 100_000,
+                            reference=truth.reference_phase_rad)
+    est = settling_time(fits, "amplitude", applied_us=APPLIED, end_us=end,
+                        band_half_width=15.0, final_start_us=APPLIED + 1_000_000)
+    assert not est.ok and est.value is None
+    assert "gap" in est.reason and "settling observation" in est.reason
+
+
+def test_non_finite_samples_are_dropped_and_counted_as_gaps() -> None:
+    step = Step(500.0, 800.0, APPLIED, 0.1)
+    truth = SyntheticForce(amplitude=step, noise_rms_n=5.0, drop_fraction=0.0)
+    t, x = truth.sample()
+    x = x.copy()
+    x[np.random.default_rng(0).random(x.size) < 0.02] = np.inf  # scattered: harmless
+    end = APPLIED + 2_000_000
+    fits = sliding_sine_fit(t, x, window_s=0.1, hop_s=0.005, start_us=APPLIED - 200_000,
+                            end_us=end + 100_000, reference=truth.reference_phase_rad,
+                            harmonics=(2, 3))
+    assert bool(np.all(fits.ok))
+    x[(t > APPLIED + 500_000) & (t < APPLIED + 600_000)] = np.nan  # 100 ms of NaN
+    fits = sliding_sine_fit(t, x, window_s=0.1, hop_s=0.005, start_us=APPLIED - 200_000,
+                            end_us=end + 100_000, reference=truth.reference_phase_rad)
+    est = settling_time(fits, "amplitude", applied_us=APPLIED, end_us=end,
+                        band_half_width=15.0, final_start_us=APPLIED + 1_000_000)
+    assert not est.ok and "unusable" in est.reason
+
+
+def test_settling_argument_errors() -> None:
+    step = Step(500.0, 800.0, APPLIED, 0.1)
+    end = APPLIED + 1_000_000
+    fits = _amplitude_fits(SyntheticForce(amplitude=step, duration_s=3.0), end)
+    with pytest.raises(SignalAnalysisError, match="positive band"):
+        settling_time(fits, "amplitude", applied_us=APPLIED, end_us=end, band_half_width=0.0,
+                      band_center=800.0)
+    with pytest.raises(SignalAnalysisError, match="end after"):
+        settling_time(fits, "amplitude", applied_us=APPLIED, end_us=APPLIED,
+                      band_half_width=1.0, band_center=800.0)
+    with pytest.raises(SignalAnalysisError, match="band_center or final_start_us"):
+        settling_time(fits, "amplitude", applied_us=APPLIED, end_us=end, band_half_width=1.0)

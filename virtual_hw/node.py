@@ -1,0 +1,400 @@
+"""The virtual actuator's CAN node: frames in, drive-model calls, frames out.
+
+The node is the only part of virtual_hw that knows about frames. It runs in its
+own daemon thread on any python-can bus:
+
+* every received frame goes through :class:`drivers.codec.Receiver` (bad CRC,
+  repeated or stale counters, unknown IDs are counted and ignored);
+* Control / ForceCommand are handed to the model and answered at once with a
+  CommandStatus (Sequence, Kind, Result, AppliedTime low 32 bits), repeated
+  every 50 ms of drive time; Heartbeat refreshes the watchdog; IdentityRequest
+  is answered with the three Identity pages;
+* telemetry blocks from :meth:`DriveModel.advance` are encoded with
+  :meth:`Codec.encode_rows` and sent in drive-time order (TelemetryForce,
+  TelemetryPosition per 1 ms sample, TelemetrySpeed/Current per 10 ms,
+  CommandStatus repeats per 50 ms, DriveStatus per 20 ms; at equal drive times
+  in that order, so a DriveStatus at time t comes after every frame stamped <= t).
+
+Clocks (DESIGN.md, Time): ``lockstep`` advances drive time only on TimeGrant
+(to GrantUntil placed on the full timeline), sends the frames, then one
+DriveStatus with DriveTime == GrantUntil; a valid grant counts as a heartbeat
+at the drive time it arrives. ``realtime`` paces drive time to the wall clock in
+slices of ``realtime_slice_us`` and ignores grants, as real firmware does.
+In lockstep the output depends only on the received frames: the same command
+sequence gives bit-identical telemetry.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Mapping
+from dataclasses import dataclass
+from types import TracebackType
+from typing import Any, Literal
+
+import can
+import numpy as np
+import numpy.typing as npt
+
+from drivers.codec import Codec, ReceivedFrame, Receiver
+from drivers.drive_time import extend_u32
+from drivers.protocol import PROTOCOL_VERSION, CommandKind, CommandResult
+from virtual_hw.errors import VirtualHwError
+from virtual_hw.interface import (
+    CommandOutcome,
+    DriveModel,
+    LinkDefects,
+    TelemetryBlock,
+)
+
+log = logging.getLogger(__name__)
+
+ClockMode = Literal["lockstep", "realtime"]
+CLOCK_MODES: tuple[ClockMode, ...] = ("lockstep", "realtime")
+COMMAND_STATUS_PERIOD_US = 50_000  # DBC: CommandStatus repeated every 50 ms
+MAX_ADVANCE_US = 50_000  # a long grant is simulated and sent in chunks of this
+DEFAULT_REALTIME_SLICE_US = 2_000
+TELEMETRY_MESSAGES = frozenset(
+    {"TelemetryForce", "TelemetryPosition", "TelemetrySpeed", "TelemetryCurrent"}
+)
+U32 = 0xFFFFFFFF
+LOW20 = 0xFFFFF
+
+
+@dataclass(frozen=True)
+class CommandStatusRecord:
+    """The last command's outcome, as CommandStatus reports it."""
+
+    sequence: int = 0
+    kind: CommandKind = CommandKind.NONE
+    result: CommandResult = CommandResult.APPLIED
+    applied_time_us: int = 0
+
+
+class NodeError(VirtualHwError, RuntimeError):
+    """The node's thread failed."""
+
+
+def _drive_time(time_s: float | None) -> int | None:
+    return None if time_s is None else round(time_s * 1e6)
+
+
+class VirtualActuatorNode:
+    """A drive model on a CAN bus (see the module docstring)."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        model: DriveModel,
+        *,
+        clock: ClockMode = "lockstep",
+        link_defects: LinkDefects = LinkDefects(),  # noqa: B008 - frozen record
+        codec: Codec | None = None,
+        realtime_slice_us: int = DEFAULT_REALTIME_SLICE_US,
+    ) -> None:
+        if clock not in CLOCK_MODES:
+            raise VirtualHwError(f"expected a clock ({', '.join(CLOCK_MODES)}), but got {clock!r}")
+        self.bus = bus
+        self.model = model
+        self.clock = clock
+        self.link_defects = link_defects
+        self.codec = codec if codec is not None else Codec()
+        self.receiver = Receiver(self.codec)
+        self.realtime_slice_us = int(realtime_slice_us)
+        self.frames_sent: dict[str, int] = {}
+        self.frames_dropped = 0  # telemetry not sent because of a dropout defect
+        self.frames_corrupted = 0  # telemetry sent with a bad CRC (defect)
+        self.send_errors = 0
+        self.error: BaseException | None = None
+        self._counters: dict[str, int] = {}
+        self._telemetry_index = 0  # telemetry frames produced so far (for corrupt_every_n)
+        self._status = CommandStatusRecord()
+        self._last_sequence = 0
+        self._next_status_repeat = COMMAND_STATUS_PERIOD_US
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._dropout = self._dropout_window(link_defects)
+        self._silent_from = _drive_time(link_defects.stop_answering_at_s)
+
+    # -- lifecycle ---------------------------------------------------------
+    def start(self) -> VirtualActuatorNode:
+        with self._lock:
+            if self._thread is None:
+                self._stop.clear()
+                self._thread = threading.Thread(
+                    target=self._run, name=f"virtual-actuator-{self.clock}", daemon=True
+                )
+                self._thread.start()
+        return self
+
+    def stop(self, timeout: float = 5.0) -> None:
+        with self._lock:
+            thread, self._thread = self._thread, None
+        if thread is not None:
+            self._stop.set()
+            thread.join(timeout)
+
+    @property
+    def running(self) -> bool:
+        thread = self._thread
+        return thread is not None and thread.is_alive()
+
+    def __enter__(self) -> VirtualActuatorNode:
+        return self.start()
+
+    def __exit__(
+        self, exc_type: type[BaseException] | None, exc: BaseException | None,
+        tb: TracebackType | None,
+    ) -> None:
+        self.stop()
+
+    @property
+    def command_status(self) -> CommandStatusRecord:
+        return self._status
+
+    # -- thread ------------------------------------------------------------
+    def _run(self) -> None:
+        try:
+            if self.clock == "lockstep":
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        except BaseException as exc:  # the thread must not die silently
+            self.error = exc
+            log.exception("virtual actuator node stopped on an error")
+
+    def _run_lockstep(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(timeout=0.05)
+            if msg is not None:
+                self._handle(msg)
+
+    def _run_realtime(self) -> None:
+        slice_us = self.realtime_slice_us
+        wall0 = time.monotonic()
+        drive0 = self.model.time_us
+        while not self._stop.is_set():
+            target = drive0 + int((time.monotonic() - wall0) * 1e6)
+            due = target // slice_us * slice_us
+            if due > self.model.time_us:
+                while (msg := self.bus.recv(timeout=0.0)) is not None:
+                    self._handle(msg)
+                self._advance(min(due, self.model.time_us + MAX_ADVANCE_US))
+                continue
+            next_slice = (self.model.time_us // slice_us + 1) * slice_us
+            wait_s = max(next_slice - target, 0) * 1e-6
+            msg = self.bus.recv(timeout=wait_s)
+            if msg is not None:
+                self._handle(msg)
+
+    # -- receiving ---------------------------------------------------------
+    def _handle(self, msg: can.Message) -> None:
+        if msg.is_error_frame or msg.is_remote_frame:
+            return
+        frame = self.receiver.receive(msg)
+        if frame.signals is None:
+            return
+        handler = {
+            "Control": self._on_control, "ForceCommand": self._on_force,
+            "Heartbeat": self._on_heartbeat, "IdentityRequest": self._on_identity_request,
+            "TimeGrant": self._on_grant,
+        }.get(frame.name)
+        if handler is not None:  # frames of the drive's own messages are ignored
+            handler(frame)
+
+    def _on_control(self, frame: ReceivedFrame) -> None:
+        sig = frame.signals or {}
+        outcome = self.model.control(int(sig["Request"]), int(sig["Strategy"]))
+        self._acknowledge(int(sig["Sequence"]), CommandKind.CONTROL, outcome)
+
+    def _on_force(self, frame: ReceivedFrame) -> None:
+        sig = frame.signals or {}
+        outcome = self.model.command_force(
+            float(sig["Amplitude"]), float(sig["Frequency"]), float(sig["Phase"])
+        )
+        self._acknowledge(int(sig["Sequence"]), CommandKind.FORCE, outcome)
+
+    def _on_heartbeat(self, frame: ReceivedFrame) -> None:
+        self.model.heartbeat()
+
+    def _on_identity_request(self, frame: ReceivedFrame) -> None:
+        ident = self.model.identity
+        major, minor, patch = ident.firmware_version
+        pages: list[Mapping[str, float]] = [
+            {"Page": 0, "FirmwareMajor": major, "FirmwareMinor": minor, "FirmwarePatch": patch,
+             "ProtocolMajor": PROTOCOL_VERSION[0], "ProtocolMinor": PROTOCOL_VERSION[1]},
+            {"Page": 1, "SerialNumber": ident.serial_number & U32},
+            {"Page": 2, "BuildHash": ident.build_hash & U32, "StrategyId": int(ident.strategy)},
+        ]
+        for page in pages:
+            self._send_scalar("Identity", page)
+
+    def _on_grant(self, frame: ReceivedFrame) -> None:
+        if self.clock != "lockstep":
+            return  # real firmware ignores grants
+        sig = frame.signals or {}
+        self.model.heartbeat()
+        until = extend_u32(int(sig["GrantUntil"]), self.model.time_us)
+        while self.model.time_us < until and not self._stop.is_set():
+            self._advance(min(until, self.model.time_us + MAX_ADVANCE_US))
+        self._send_status_now()
+
+    def _acknowledge(self, sequence: int, kind: CommandKind, outcome: CommandOutcome) -> None:
+        self._last_sequence = sequence
+        self._status = CommandStatusRecord(sequence, kind, outcome.result, outcome.applied_time_us)
+        self._send_scalar("CommandStatus", self._status_signals())
+
+    def _status_signals(self) -> dict[str, float]:
+        st = self._status
+        return {"Sequence": st.sequence, "Kind": int(st.kind), "Result": int(st.result),
+                "AppliedTime": st.applied_time_us & U32}
+
+    def _send_status_now(self) -> None:
+        model = self.model
+        self._send_scalar("DriveStatus", {
+            "State": int(model.state), "Strategy": int(model.strategy) & 1,
+            "FaultBits": model.fault_bits & 0xFF, "LastSequence": self._last_sequence,
+            "DriveTime": model.time_us & U32,
+        })
+
+    # -- advancing and sending telemetry -----------------------------------
+    def _advance(self, until_us: int) -> None:
+        start = self.model.time_us
+        block = self.model.advance(until_us)
+        parts = self._telemetry_parts(block)
+        repeats = self._status_repeat_times(start, until_us)
+        if repeats.size:
+            rows = self.codec.encode_rows(
+                "CommandStatus", {k: np.full(repeats.size, v)
+                                  for k, v in self._status_signals().items()},
+                self._take_counters("CommandStatus", repeats.size))
+            # before DriveStatus: a DriveStatus at time t closes everything stamped <= t
+            parts.insert(len(parts) - 1 if parts and parts[-1][0] == "DriveStatus"
+                         else len(parts), ("CommandStatus", repeats, rows))
+        self._send_parts(parts)
+
+    def _status_repeat_times(self, start: int, until: int) -> npt.NDArray[np.int64]:
+        first = self._next_status_repeat
+        if first > until:
+            return np.zeros(0, dtype=np.int64)
+        times = np.arange(first, until + 1, COMMAND_STATUS_PERIOD_US, dtype=np.int64)
+        self._next_status_repeat = int(times[-1]) + COMMAND_STATUS_PERIOD_US
+        return times
+
+    def _telemetry_parts(
+        self, block: TelemetryBlock
+    ) -> list[tuple[str, npt.NDArray[np.int64], npt.NDArray[np.uint8]]]:
+        fast, slow, status = block.fast_time_us, block.slow_time_us, block.status_time_us
+        columns: list[tuple[str, npt.NDArray[np.int64], dict[str, Any]]] = [
+            ("TelemetryForce", fast, {"DriveTime": fast & U32, "Force": block.force_n}),
+            ("TelemetryPosition", fast, {
+                "DriveTimeLow": fast & LOW20,
+                "Position1": self._wrap_angle(block.position1_deg),
+                "Position2": self._wrap_angle(block.position2_deg)}),
+            ("TelemetrySpeed", slow, {"DriveTimeLow": slow & LOW20, "Speed1": block.speed1_rpm,
+                                      "Speed2": block.speed2_rpm}),
+            ("TelemetryCurrent", slow, {"DriveTimeLow": slow & LOW20,
+                                        "Current1": block.current1_a,
+                                        "Current2": block.current2_a}),
+            ("DriveStatus", status, {
+                "State": block.state, "Strategy": int(self.model.strategy) & 1,
+                "FaultBits": block.fault_bits & 0xFF, "LastSequence": self._last_sequence,
+                "DriveTime": status & U32}),
+        ]
+        parts = []
+        for name, times, cols in columns:
+            if times.size == 0:
+                continue
+            cols = {k: self._saturate(name, k, v) for k, v in cols.items()}
+            rows = self.codec.encode_rows(name, cols, self._take_counters(name, times.size))
+            parts.append((name, times, rows))
+        return parts
+
+    def _send_parts(
+        self, parts: list[tuple[str, npt.NDArray[np.int64], npt.NDArray[np.uint8]]]
+    ) -> None:
+        if not parts:
+            return
+        names = [name for name, _, _ in parts]
+        times = np.concatenate([t for _, t, _ in parts])
+        which = np.concatenate([np.full(t.size, i) for i, (_, t, _) in enumerate(parts)])
+        offset = np.concatenate([np.arange(t.size) for _, t, _ in parts])
+        order = np.lexsort((which, times))  # drive time, then message order above
+        for k in order:
+            i, j = int(which[k]), int(offset[k])
+            name = names[i]
+            data = bytearray(parts[i][2][j].tobytes())
+            t = int(times[k])
+            if name in TELEMETRY_MESSAGES:
+                self._telemetry_index += 1
+                if self._in_dropout(t):
+                    self.frames_dropped += 1
+                    continue
+                every = self.link_defects.corrupt_every_n
+                if every > 0 and self._telemetry_index % every == 0:
+                    data[0] ^= 0xFF
+                    self.frames_corrupted += 1
+            self._send(name, bytes(data), t)
+
+    # -- helpers -----------------------------------------------------------
+    def _send_scalar(self, name: str, signals: Mapping[str, float]) -> None:
+        data = self.codec.encode(name, signals, int(self._take_counters(name, 1)[0]))
+        self._send(name, data, self.model.time_us)
+
+    def _send(self, name: str, data: bytes, drive_time_us: int) -> None:
+        if self._silent_from is not None and drive_time_us >= self._silent_from:
+            return
+        msg = can.Message(arbitration_id=self.codec.frame_id(name), data=data,
+                          is_extended_id=False, is_rx=False)
+        try:
+            self.bus.send(msg)
+        except can.CanError as exc:
+            self.send_errors += 1
+            log.warning("cannot send %s: %s", name, exc)
+            return
+        self.frames_sent[name] = self.frames_sent.get(name, 0) + 1
+
+    def _take_counters(self, name: str, n: int) -> npt.NDArray[np.int64]:
+        first = self._counters.get(name, 0)
+        self._counters[name] = (first + n) % 16
+        return (first + np.arange(n, dtype=np.int64)) % 16
+
+    def _saturate(self, name: str, signal: str, values: Any) -> Any:
+        """Clip physical values to what the signal can carry (the drive saturates)."""
+        for sig in self.codec.layout(name):
+            if sig.name == signal and not sig.integral:
+                lo = (-(1 << (sig.length - 1)) if sig.signed else 0) * sig.scale + sig.offset
+                hi = (((1 << (sig.length - 1)) - 1) if sig.signed else (1 << sig.length) - 1)
+                return np.clip(np.asarray(values, dtype=float), lo,
+                               hi * sig.scale + sig.offset)
+        return values
+
+    def _wrap_angle(self, degrees: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
+        """Wrap to the encoder's 16-bit field after rounding (359.999 deg reads as 0)."""
+        lsb = 360.0 / 65536.0
+        result: npt.NDArray[np.float64] = (np.rint(np.asarray(degrees) / lsb) % 65536) * lsb
+        return result
+
+    @staticmethod
+    def _dropout_window(defects: LinkDefects) -> tuple[int, float] | None:
+        start = _drive_time(defects.dropout_start_s)
+        if start is None or defects.dropout_duration_s <= 0:
+            return None
+        return start, start + defects.dropout_duration_s * 1e6
+
+    def _in_dropout(self, t: int) -> bool:
+        window = self._dropout
+        return window is not None and window[0] <= t < window[1]
+
+
+__all__ = [
+    "CLOCK_MODES",
+    "COMMAND_STATUS_PERIOD_US",
+    "ClockMode",
+    "CommandStatusRecord",
+    "NodeError",
+    "VirtualActuatorNode",
+]
