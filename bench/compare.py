@@ -173,7 +173,14 @@ def compare_runs(
     cand = _collect(candidate)
     keys = list(base) + [key for key in cand if key not in base]
     rows = tuple(_compare_one(key, base.get(key), cand.get(key), lookup(*key)) for key in keys)
-    return Comparison(rows, tuple(baseline), tuple(candidate), _warnings(baseline, candidate))
+    warnings = list(_warnings(baseline, candidate))
+    blind = [f"{r.procedure}.{r.name}" for r in rows
+             if r.baseline is not None and r.candidate is not None
+             and r.baseline.mean is None and r.candidate.mean is None]
+    if blind:
+        warnings.append(f"{len(blind)} measurement(s) have no value on either side, so they "
+                        f"were not compared: {', '.join(blind)}")
+    return Comparison(rows, tuple(baseline), tuple(candidate), tuple(warnings))
 
 
 # ---- internals ----------------------------------------------------------------------------

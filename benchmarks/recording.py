@@ -13,6 +13,10 @@ saturated 1 Mbit/s bus, ~7,400 frames/s at 135 bits per 8-byte frame) with no fr
 lost; the reader >= 1,000,000 decoded samples/s (a sample = one signal value of one
 frame, E2E signals not counted), timed from opening the file to having the arrays
 of every message.
+
+The machine is shared, so each measurement is repeated (``--repeat``, default 3)
+and the best time is reported, as timeit does: the minimum is the run least
+disturbed by other processes.
 """
 
 from __future__ import annotations
@@ -109,15 +113,20 @@ def bench_reader(path: Path) -> tuple[float, int, int]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=200_000)
+    parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
     codec = Codec()
     frames = make_frames(codec, args.frames)
     n = len(frames)
     with tempfile.TemporaryDirectory() as tmp:
         mcap_path, blf_path = Path(tmp) / "run.mcap", Path(tmp) / "run.blf"
-        t_rec = bench_recorder(frames, mcap_path)
-        t_blf = bench_blf(frames, blf_path)
-        t_read, samples, decoded_frames = bench_reader(mcap_path)
+        t_rec = t_blf = t_read = float("inf")
+        samples = decoded_frames = 0
+        for _ in range(max(1, args.repeat)):
+            t_rec = min(t_rec, bench_recorder(frames, mcap_path))
+            t_blf = min(t_blf, bench_blf(frames, blf_path))
+            elapsed, samples, decoded_frames = bench_reader(mcap_path)
+            t_read = min(t_read, elapsed)
         with Recording.open(mcap_path) as rec:
             stored = rec.frame_count
             decoded_msgs = sum(c.message_count for c in rec.channels
@@ -125,6 +134,7 @@ def main() -> None:
         mcap_size, blf_size = mcap_path.stat().st_size, blf_path.stat().st_size
     rec_fps, blf_fps = n / t_rec, n / t_blf
     read_sps = samples / t_read
+    print(f"best of {max(1, args.repeat)} runs each")
     print(f"frames: {n} (raw stored {stored}, decoded messages {decoded_msgs}, "
           f"lost {n - stored})")
     print(f"recorder (raw + decoded JSON, zstd): {rec_fps:12,.0f} frames/s "
@@ -134,10 +144,12 @@ def main() -> None:
     print(f"reader into arrays:                  {read_sps:12,.0f} samples/s "
           f"({decoded_frames / t_read:,.0f} frames/s, {t_read:.2f} s)")
     print(f"ratio recorder / BLFWriter:           {rec_fps / blf_fps:.2f}")
+    rec_ok = "OK" if rec_fps >= RECORDER_TARGET_FPS else "MISS"
+    read_ok = "OK" if read_sps >= READER_TARGET_SPS else "MISS"
     print(f"ratio recorder / target {RECORDER_TARGET_FPS:,} frames/s: "
-          f"{rec_fps / RECORDER_TARGET_FPS:.2f} {'OK' if rec_fps >= RECORDER_TARGET_FPS else 'MISS'}")
+          f"{rec_fps / RECORDER_TARGET_FPS:.2f} {rec_ok}")
     print(f"ratio reader / target {READER_TARGET_SPS:,} samples/s: "
-          f"{read_sps / READER_TARGET_SPS:.2f} {'OK' if read_sps >= READER_TARGET_SPS else 'MISS'}")
+          f"{read_sps / READER_TARGET_SPS:.2f} {read_ok}")
     if stored != n or decoded_msgs != n:
         raise SystemExit("frames were lost")
 

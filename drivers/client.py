@@ -164,7 +164,17 @@ class DriveClient:
         )
         self._heartbeat_task = self.bus.send_periodic(
             first, self.heartbeat_period_s, modifier_callback=self._heartbeat_modifier)
+        if hasattr(self._heartbeat_task, "on_error"):  # python-can's thread-based task
+            self._heartbeat_task.on_error = self._on_heartbeat_error
         return self
+
+    def _on_heartbeat_error(self, exc: Exception) -> bool:
+        """The heartbeat could not be sent (bus gone): tell the waiting caller, stop it."""
+        log.warning("heartbeat send failed, heartbeat stopped: %s", exc)
+        with self._cond:
+            self._bus_error = exc
+            self._cond.notify_all()
+        return False  # without an on_error python-can re-raises in its thread (a traceback)
 
     def close(self) -> None:
         """Stop the heartbeat and the notifier (safe to call twice; the bus stays open)."""

@@ -40,7 +40,7 @@ class AppliedAck:
 
 
 def seconds_to_us(seconds: float) -> int:
-    return int(round(seconds * US_PER_S))
+    return round(seconds * US_PER_S)
 
 
 class ScheduleSession:

@@ -44,7 +44,7 @@ STEP_PURPOSE = "step"
 
 
 def _us(seconds: float) -> int:
-    return int(round(seconds * US_PER_S))
+    return round(seconds * US_PER_S)
 
 
 class Judge:
@@ -105,6 +105,9 @@ def _fits(window: ProcedureWindow, rule: MeasurementRule, start_us: int, end_us:
     return sliding_sine_fit(
         window.force_time_us, window.force_n, window_s=rule.window_s, hop_s=rule.hop_s,
         start_us=start_us, end_us=end_us, reference=window.reference.phase_rad,
+        # the commanded frequency at each window centre (not the reference's mean slope,
+        # which a phase step at the window's edge would bend)
+        frequency_hz=window.reference.frequency_hz,
         harmonics=rule.harmonics, four_parameter=four, min_fill=rule.min_fill,
         max_gap_us=_us(rule.max_gap_s),
     )
@@ -155,7 +158,7 @@ def measure(judge: Judge, name: str, *, anchor_us: int, command: ForceCommandRec
         return None
     end = min(end, end_limit_us)
     half = _us(rule.window_s) // 2
-    data_start = start - half if rule.estimator == "sine_fit_settling_time" else start
+    data_start = start
     speed = rule.estimator == "peak_abs" and PEAK_SIGNALS.get(name, ("",))[0].startswith("Speed")
     problems = window.problems(data_start, end, speed=speed)
     if problems:
@@ -170,7 +173,10 @@ def _estimate(window: ProcedureWindow, rule: MeasurementRule, name: str, start: 
               half: int, command: ForceCommandRecord | None) -> Estimate:
     metric: Any = rule.metric
     if rule.estimator == "sine_fit_settling_time":
-        fits = _fits(window, rule, start - half, end)
+        # Windows start at the applied time: a window holding samples from before the step
+        # measures a mix of two set-points (and its fit may not converge on a jump), so the
+        # first usable metric is at start + W/2. A response faster than W/2 reads as W/2.
+        fits = _fits(window, rule, start, end)
         final = rule.final_span_s
         center = None if rule.band_center == "final_value" else _target(rule, command)
         return settling_time(

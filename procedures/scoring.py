@@ -244,7 +244,7 @@ def _bad_frame_times(recording: Any, force: _Series) -> IntArray:
             continue
         check = codec.check(int(msg.arbitration_id), bytes(msg.data))
         if check.name not in _USABLE_CHECKS and check.name != "UNKNOWN_ID":
-            logs.append(int(round(msg.timestamp * 1e9)))
+            logs.append(round(msg.timestamp * 1e9))
     if not logs:
         return np.zeros(0, dtype=np.int64)
     arrays = recording.signals("TelemetryForce")

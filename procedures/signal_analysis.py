@@ -20,11 +20,20 @@ the band at the last window, the drive did not settle: the value is the observat
 length (a lower bound) with ``details["settled"] = 0`` and a note in ``reason``, so the
 limit judges it FAIL rather than ERROR.
 
-Uncertainty of a settling time: u^2 = (hop / sqrt(12))^2 + (u_m / |slope|)^2, with u_m
-the metric's standard uncertainty where it enters the band and slope its rate of change
-there (noise moves the crossing by u_m / slope); U = 2 u. The residual lag of a centred
-window on a curved (exponential) approach is not included; tests on synthetic steps bound
-it (well under 10 ms for the spec's windows) and the spec's declared uncertainty covers it.
+Window lag: a centred window on a curved approach (an exponential settling) reports
+m + kappa W^2 m'' rather than m, which delays the band entry by about W^2 / (24 tau); this
+second-order term is estimated from neighbouring windows and removed
+(:func:`lag_corrected`). The crossing is then refined by a straight line through
+log(deviation) of the windows within one window length of it (exact for an exponential
+approach; it averages out the noise that makes the plain "last exit" late).
+
+Uncertainty of a settling time: u^2 = (hop / sqrt(12))^2 + (u_m / |slope|)^2 + u_lag^2,
+with u_m the metric's standard uncertainty where it enters the band, slope its rate of
+change there (noise moves the crossing by u_m / slope), and u_lag = (size of the lag
+correction there) / slope / sqrt(3) (the residual lag is taken as at most the correction
+itself, rectangular); U = 2 u. On synthetic steps (tests) with time constants 0.08..0.12 s
+the error stays within 10 ms at 5 N RMS noise (amplitude, frequency) and 8 N (phase);
+timing jitter grows in proportion to noise / band.
 
 Steady state: the mean of the metric over the stated span, from windows whose centres lie
 in it. The standard uncertainty of the mean is sqrt(max(s^2, mean(u_k^2)) / n_eff) with s
@@ -175,9 +184,12 @@ def settling_time(
     if problem:
         return Estimate.failed(problem)
     values, unc = metric_values(sel, metric)
+    lag = np.zeros_like(values)
     if lag_correction:
         keep = (fits.center_us >= applied_us) & (fits.center_us <= end_us)
-        values = lag_corrected(fits, metric)[keep]
+        corrected = lag_corrected(fits, metric)[keep]
+        lag = np.abs(_deviation(values, 0.0, metric) - _deviation(corrected, 0.0, metric))
+        values = corrected
     details: dict[str, float] = {"n_windows": float(values.size)}
     if band_center is None:
         if final_start_us is None:
@@ -217,7 +229,10 @@ def settling_time(
         entered_at, slope = refined
     u_metric = float(max(unc[k], unc[k + 1]))
     u_noise = u_metric / slope if slope > 0 else math.inf
-    u = math.hypot(u_quant, u_noise)
+    # residual window lag: taken as at most the size of the correction (rectangular)
+    u_lag = float(max(lag[k], lag[k + 1])) / slope / math.sqrt(3.0) if slope > 0 else 0.0
+    u = math.sqrt(u_quant**2 + u_noise**2 + u_lag**2)
+    details["lag_correction_s"] = float(max(lag[k], lag[k + 1])) / slope if slope > 0 else 0.0
     details.update(settled=1.0, entered_us=entered_at)
     return Estimate(True, max(0.0, (entered_at - applied_us) / US_PER_S), COVERAGE_FACTOR * u,
                     "", details)

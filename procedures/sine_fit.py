@@ -72,45 +72,68 @@ class BatchFit:
     converged: BoolArray
 
 
-def _basis(
-    tau: FloatArray, omega: FloatArray, harmonics: tuple[int, ...]
-) -> tuple[FloatArray, list[tuple[int, FloatArray, FloatArray]]]:
-    """Columns (B, L, 3 + 2 H) of the linear model and the per-harmonic (h, cos, sin)."""
+def _design(
+    tau: FloatArray, w: FloatArray, omega: FloatArray, harmonics: tuple[int, ...],
+    lin: FloatArray | None = None,
+) -> FloatArray:
+    """Design matrices (B, p, L): rows cos, sin, 1, harmonic (cos, sin) pairs and, given the
+    current linear parameters ``lin``, the frequency column of the Gauss-Newton step.
+
+    Padded samples have ``w = 0`` and ``tau = 0``; because ``w`` is 0 or 1, masking the
+    fundamental also masks every harmonic built from it by the angle-addition recurrence.
+    """
+    nb, nl = tau.shape
+    p_lin = 3 + 2 * len(harmonics)
+    jac = np.empty((nb, p_lin + (1 if lin is not None else 0), nl))
     arg = tau * omega[:, None]
     c1 = np.cos(arg)
+    c1 *= w
     s1 = np.sin(arg)
-    cols = [c1, s1, np.ones_like(c1)]
-    harm: list[tuple[int, FloatArray, FloatArray]] = []
+    s1 *= w
+    jac[:, 0], jac[:, 1], jac[:, 2] = c1, s1, w
+    dsum = None
+    if lin is not None:
+        dsum = b_col(lin, 1) * c1 - b_col(lin, 0) * s1
     if harmonics:
         ch, sh = c1, s1
-        top = max(harmonics)
-        for h in range(2, top + 1):  # angle-addition recurrence: no extra trig calls
+        row = 3
+        for h in range(2, max(harmonics) + 1):  # no extra trig calls
             ch, sh = ch * c1 - sh * s1, sh * c1 + ch * s1
             if h in harmonics:
-                cols += [ch, sh]
-                harm.append((h, ch, sh))
-    return np.stack(cols, axis=-1), harm
+                jac[:, row], jac[:, row + 1] = ch, sh
+                if dsum is not None:
+                    dsum += h * (b_col(lin, row + 1) * ch - b_col(lin, row) * sh)
+                row += 2
+    if dsum is not None:
+        jac[:, -1] = dsum * tau
+    return jac
+
+
+def b_col(lin: FloatArray | None, k: int) -> FloatArray:
+    """Parameter ``k`` of every window as a column (B, 1) for broadcasting."""
+    assert lin is not None
+    return lin[:, k, None]
 
 
 def _solve(jac: FloatArray, x: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Least-squares solution of masked systems: parameters, (J^T J)^-1 and residuals.
 
-    ``jac`` is (B, L, p) with padded rows already zeroed; columns are equilibrated
-    (Jacobi scaling) before solving so the frequency column's scale does not matter.
+    ``jac`` is (B, p, L) with padded samples zeroed; columns are equilibrated (Jacobi
+    scaling) before inverting so the frequency column's scale does not matter.
     """
-    gram = np.matmul(jac.transpose(0, 2, 1), jac)
-    rhs = np.einsum("blp,bl->bp", jac, x)
+    gram = np.matmul(jac, jac.transpose(0, 2, 1))
+    rhs = np.matmul(jac, x[:, :, None])[:, :, 0]
     diag = np.sqrt(np.einsum("bpp->bp", gram))
     diag = np.where(diag > 0.0, diag, 1.0)
-    scaled = gram / (diag[:, :, None] * diag[:, None, :])
+    outer = diag[:, :, None] * diag[:, None, :]
     eye = np.eye(gram.shape[-1])
     try:
-        inv_scaled = np.linalg.inv(scaled + 1e-14 * eye)
+        inv_scaled = np.linalg.inv(gram / outer + 1e-14 * eye)
     except np.linalg.LinAlgError:  # a singular window (e.g. all padding): pseudo-inverse
-        inv_scaled = np.linalg.pinv(scaled)
-    inv = inv_scaled / (diag[:, :, None] * diag[:, None, :])
-    params = np.einsum("bpq,bq->bp", inv, rhs)
-    resid = x - np.einsum("blp,bp->bl", jac, params)
+        inv_scaled = np.linalg.pinv(gram / outer)
+    inv = inv_scaled / outer
+    params = np.matmul(inv, rhs[:, :, None])[:, :, 0]
+    resid = x - np.matmul(params[:, None, :], jac)[:, 0, :]
     return params, inv, resid
 
 
@@ -152,13 +175,11 @@ def fit_batch(
     else:
         max_shift = np.broadcast_to(np.asarray(max_frequency_shift_hz, dtype=np.float64), (nb,))
 
-    basis, _ = _basis(tau, omega0, harmonics)
-    basis = basis * w[:, :, None]
-    lin, inv, resid = _solve(basis, xw)
+    lin, inv, resid = _solve(_design(tau, w, omega0, harmonics), xw)
     omega = omega0.copy()
     iterations = np.zeros(nb, dtype=np.int64)
     converged = np.ones(nb, dtype=bool)
-    p_lin = basis.shape[-1]
+    p_lin = lin.shape[-1]
     if four_parameter:
         converged[:] = False
         inv = np.zeros((nb, p_lin + 1, p_lin + 1))
@@ -167,14 +188,8 @@ def fit_batch(
         for _ in range(max_iterations):
             if active.size == 0:
                 break
-            t_a, w_a, om = tau[active], w[active], omega[active]
-            cols, harm = _basis(t_a, om, harmonics)
-            a, b = lin[active, 0], lin[active, 1]
-            dcol = t_a * (-a[:, None] * cols[..., 1] + b[:, None] * cols[..., 0])
-            for k, (h, ch, sh) in enumerate(harm):
-                ah, bh = lin[active, 3 + 2 * k], lin[active, 4 + 2 * k]
-                dcol = dcol + h * t_a * (-ah[:, None] * sh + bh[:, None] * ch)
-            jac = np.concatenate([cols, dcol[..., None]], axis=-1) * w_a[:, :, None]
+            t_a, om = tau[active], omega[active]
+            jac = _design(t_a, w[active], om, harmonics, lin[active])
             sol, inv_a, resid_a = _solve(jac, xw[active])
             domega = np.clip(sol[:, -1], -step_limit[active], step_limit[active])
             omega[active] = om + domega

@@ -115,7 +115,9 @@ def rule_for(spec: Any, procedure: str, measurement: str) -> MeasurementRule:
         return entry
     band = _get(entry, "band")
     fit = _get(entry, "fit")
-    four = None if fit is None else str(fit).startswith("four")
+    four: bool | None = None if fit is None else str(fit).startswith("four")
+    if not isinstance(entry, Mapping) and hasattr(entry, "four_parameter"):
+        four = bool(entry.four_parameter)  # MeasurementSpec: already resolved
     harmonics = _get(entry, "harmonics", _spec_analysis(spec, "harmonics", DEFAULT_HARMONICS))
     period = _get(entry, "period")
     return MeasurementRule(

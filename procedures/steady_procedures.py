@@ -24,6 +24,7 @@ from procedures.stimulus import (
 )
 from procedures.window import ProcedureWindow
 
+
 def point_purpose(frequency_hz: float) -> str:
     """The purpose recorded with the command of one band point."""
     return f"point {frequency_hz:g} Hz"

@@ -35,8 +35,9 @@ from procedures.sine_fit import TWO_PI, BoolArray, FloatArray, IntArray, fit_bat
 
 US_PER_S = 1_000_000
 COVERAGE_FACTOR = 2.0
-# Windows are gathered into padded blocks of at most this many samples (memory bound).
-_BLOCK_SAMPLES = 1_500_000
+# Windows are gathered into padded blocks of at most this many samples: small enough that
+# a block's design matrix (~4 MB) stays in cache (measured 2-3x faster than 1.5 M).
+_BLOCK_SAMPLES = 50_000
 
 Metric = Literal["amplitude", "phase", "frequency", "offset"]
 PhaseReference = Callable[[IntArray], FloatArray] | tuple[npt.ArrayLike, npt.ArrayLike]
@@ -234,7 +235,14 @@ def sliding_sine_fit(
     if reference is None and frequency_hz is None:
         raise SignalAnalysisError("expected a reference phase or an initial frequency, "
                                   "but got neither")
-    t, x, problem = clean_samples(time_us, values)
+    t_all = np.asarray(time_us)
+    x_all = np.asarray(values)
+    if t_all.ndim == 1 and t_all.shape == x_all.shape and t_all.size:
+        # only the span is analysed: slice first so the cost follows the span, not the record
+        lo = 0 if start_us is None else int(np.searchsorted(t_all, start_us, side="left"))
+        hi = t_all.size if end_us is None else int(np.searchsorted(t_all, end_us, side="right"))
+        t_all, x_all = t_all[lo:hi], x_all[lo:hi]
+    t, x, problem = clean_samples(t_all, x_all)
     ref_fn = reference_callable(reference) if reference is not None else None
     win_us = round(window_s * US_PER_S)
     hop_us = round(hop_s * US_PER_S)

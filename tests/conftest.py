@@ -9,23 +9,12 @@ opened during the test and not shut down fail it too.
 
 from __future__ import annotations
 
-import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
-# The test directories mirror the package names (tests/drivers, tests/bench, ...) and
-# have no __init__.py, so pytest's default "prepend" import mode puts tests/ on
-# sys.path, where e.g. tests/drivers would become a namespace package "drivers"
-# shadowing the real one (the editable install's finder comes after sys.path).
-# The project root first on sys.path makes the real, regular packages win.
-PROJECT_ROOT = str(Path(__file__).resolve().parent.parent)
-if PROJECT_ROOT not in sys.path:
-    sys.path.insert(0, PROJECT_ROOT)
-
-import can.interfaces.virtual as virtual_interface  # noqa: E402
-import pytest  # noqa: E402
+import can.interfaces.virtual as virtual_interface
+import pytest
 
 pytest_plugins = ("pytester",)
 

@@ -42,7 +42,7 @@ class Defects:
     stuck_encoder_side: int = spec("side", choices=(0, 1, 2), default=0)
     stuck_encoder_from_s: float = spec("s", 0.0, None, default=0.0)
     dropout_start_s: float | None = spec("s", 0.0, None, default=None)
-    dropout_duration_s: float = spec("s", 0.0, None, default=0.0)
+    dropout_duration_s: float = spec("s", 0.0, None, default=0.0, allow_inf=True)
     corrupt_every_n: int = spec("frames", 0, None, default=0)
     stop_answering_at_s: float | None = spec("s", 0.0, None, default=None)
 

@@ -80,39 +80,84 @@ OVER_CURRENT = int(FaultBit.OVER_CURRENT)
 OVER_SPEED = int(FaultBit.OVER_SPEED)
 ENCODER = int(FaultBit.ENCODER)
 
+# -- rows of the reference matrix (one column per position-loop time) -------------
+REFERENCE_ROWS = ("mean_angle", "half_difference", "half_difference_rate", "speed", "enabled")
+R_THETA, R_E, R_DE, R_W, R_ENABLED = range(5)
+N_REFERENCE = len(REFERENCE_ROWS)
+
+# -- entries of the timing vector (integers) ------------------------------------------
+TIMING = ("t0_us", "n_steps", "step_us", "current_period_us", "speed_period_us",
+          "position_period_us", "stuck_encoder_side", "stuck_encoder_from_us")
+T_T0, T_N, T_DT, T_CUR, T_SPD, T_POS, T_STUCK_SIDE, T_STUCK_FROM = range(8)
+N_TIMING = len(TIMING)
+
 FloatArray = npt.NDArray[np.float64]
+IntArray = npt.NDArray[np.int64]
 
 
 @njit(cache=True, inline="always")
-def _read_encoder(ctrl: FloatArray, side: int, angle: float, quantum: float, t: int,
-                  stuck_side: int, stuck_from_us: int) -> float:
-    if not (stuck_side == side + 1 and t >= stuck_from_us):
-        ctrl[side, C_ENC] = quantise(angle, quantum)
-    return ctrl[side, C_ENC]
+def _encoder(angle: float, held: float, quantum: float, stuck: bool) -> float:
+    return held if stuck else quantise(angle, quantum)
+
+
+@njit(cache=True, inline="always")
+def _speed_task(phim: float, phiprev: float, wref: float, wint: float, poles: float,
+                ratio: float, fw: FloatArray, t_spd: float, enabled: bool
+                ) -> tuple[float, float, float]:
+    """Speed measurement (angle difference over the period) and speed PI on the
+    electrical speed. Returns (measured motor speed, current reference, integrator)."""
+    w = (phim - phiprev) / t_spd
+    if not enabled:
+        return w, 0.0, 0.0
+    iref, wint = pi_step(poles * (ratio * wref - w), wint, fw[K_SKP], fw[K_SKI] * t_spd,
+                         fw[K_IMAX])
+    return w, iref, wint
+
+
+@njit(cache=True, inline="always")
+def _current_task(i_meas: float, iref: float, iint: float, fw: FloatArray, t_cur: float,
+                  enabled: bool) -> tuple[float, float]:
+    """Current PI; returns (voltage command for the next period, integrator)."""
+    if not enabled:
+        return 0.0, 0.0
+    return pi_step(iref - i_meas, iint, fw[K_CKP], fw[K_CKI] * t_cur, fw[K_UMAX])
 
 
 @njit(cache=True)
 def run_block(plant: FloatArray, ctrl: FloatArray, glob: FloatArray, sp: FloatArray,
-              fw: FloatArray, strategy: int, t0_us: int, n_steps: int, dt_us: int,
-              current_period_us: int, speed_period_us: int, position_period_us: int,
-              ref_theta: FloatArray, ref_e: FloatArray, ref_de: FloatArray,
-              ref_w: FloatArray, ref_enabled: npt.NDArray[np.bool_],
-              current_noise: FloatArray, force_noise: FloatArray,
-              stuck_side: int, stuck_from_us: int,
+              fw: FloatArray, strategy: int, timing: IntArray, ref: FloatArray,
+              current_noise: npt.NDArray[np.float32], force_noise: npt.NDArray[np.float32],
               fast_out: FloatArray, slow_out: FloatArray) -> int:
-    """Advance ``n_steps`` steps from drive time ``t0_us``; return the fault bits found.
+    """Advance ``timing[T_N]`` steps from drive time ``timing[T_T0]``; return the fault
+    bits the firmware found.
 
-    ``ref_*`` hold one entry per position-loop time in [t0, t0 + n_steps dt);
-    ``current_noise`` (n_steps, 2) and ``force_noise`` (one per fast sample) are
-    standard normal draws; ``fast_out``/``slow_out`` get one row per 1 ms / 10 ms
-    sample in (t0, t0 + n_steps dt] (columns FAST_COLUMNS / SLOW_COLUMNS).
+    ``ref`` (N_REFERENCE, n) holds one column per position-loop time in
+    [t0, t0 + n_steps dt); ``current_noise`` (n_steps, 2) and ``force_noise`` (one
+    per fast sample) are standard normal draws; ``fast_out``/``slow_out`` get one
+    row per 1 ms / 10 ms sample in (t0, t0 + n_steps dt] (FAST_/SLOW_COLUMNS).
+    States are read into locals and written back at the end.
     """
+    t0_us = timing[T_T0]
+    n_steps = timing[T_N]
+    dt_us = timing[T_DT]
+    current_period_us = timing[T_CUR]
+    speed_period_us = timing[T_SPD]
+    position_period_us = timing[T_POS]
+    stuck_side = timing[T_STUCK_SIDE]
+    stuck_from_us = timing[T_STUCK_FROM]
     dt = dt_us * 1e-6
-    decay = np.empty(2)
-    for s in range(2):
-        decay[s] = math.exp(-sp[s, P_R] * dt / sp[s, P_L])
+    sp1 = sp[0].copy()
+    sp2 = sp[1].copy()
+    decay1 = math.exp(-sp1[P_R] * dt / sp1[P_L])
+    decay2 = math.exp(-sp2[P_R] * dt / sp2[P_L])
+    poles1, poles2 = sp1[P_POLES], sp2[P_POLES]
+    ratio1, ratio2 = sp1[P_Z], sp2[P_Z]
     force_gain = 1.0 - math.exp(-dt / fw[K_FTAU])
     quantum = fw[K_QENC]
+    kp, kpd, plim, dlim = fw[K_PKP], fw[K_DKP], fw[K_PLIM], fw[K_DLIM]
+    i_noise, f_noise = fw[K_INOISE], fw[K_FNOISE]
+    i_trip, w_trip = fw[K_ITRIP], fw[K_WTRIP]
+    stuck_us, stuck_w = fw[K_STUCK_US], fw[K_STUCK_W]
     t_pos = position_period_us * 1e-6
     t_spd = speed_period_us * 1e-6
     t_cur = current_period_us * 1e-6
@@ -127,102 +172,114 @@ def run_block(plant: FloatArray, ctrl: FloatArray, glob: FloatArray, sp: FloatAr
     c_cur = ((current_period_us - t0_us % current_period_us) % current_period_us) // dt_us
     c_fast = (1000 - t0_us % 1000) // dt_us - 1
     c_slow = (10000 - t0_us % 10000) // dt_us - 1
+    cross = strategy == STRATEGY_CROSS_COUPLED
     enabled = glob[G_ENABLED] > 0.5
+    force = glob[G_FORCE]
+    true_force = glob[G_TRUE_FORCE]
+    i1, wm1, ph1, wl1, th1, u1 = (plant[0, X_I], plant[0, X_WM], plant[0, X_PHIM],
+                                  plant[0, X_WL], plant[0, X_THL], plant[0, X_U])
+    i2, wm2, ph2, wl2, th2, u2 = (plant[1, X_I], plant[1, X_WM], plant[1, X_PHIM],
+                                  plant[1, X_WL], plant[1, X_THL], plant[1, X_U])
+    c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
+    iint1, ucmd1 = ctrl[0, C_IINT], ctrl[0, C_UCMD]
+    iint2, ucmd2 = ctrl[1, C_IINT], ctrl[1, C_UCMD]
+    wint1, iref1 = ctrl[0, C_WINT], ctrl[0, C_IREF]
+    wint2, iref2 = ctrl[1, C_WINT], ctrl[1, C_IREF]
+    wref1, pp1 = ctrl[0, C_WREF], ctrl[0, C_PHIPREV]
+    wref2, pp2 = ctrl[1, C_WREF], ctrl[1, C_PHIPREV]
+    wmeas1, imeas1 = ctrl[0, C_WMEAS], ctrl[0, C_IMEAS]
+    wmeas2, imeas2 = ctrl[1, C_WMEAS], ctrl[1, C_IMEAS]
+    enc1, still1, chk1 = ctrl[0, C_ENC], ctrl[0, C_STILL], ctrl[0, C_ENCCHK]
+    enc2, still2, chk2 = ctrl[1, C_ENC], ctrl[1, C_STILL], ctrl[1, C_ENCCHK]
     faults = 0
     tick = 0
     i_fast = 0
     i_slow = 0
-    kp1 = fw[K_PKP]
-    cross = strategy == STRATEGY_CROSS_COUPLED
-    force = glob[G_FORCE]
-    true_force = glob[G_TRUE_FORCE]
     for k in range(n_steps):
         t = t0_us + k * dt_us
-        if c_pos == 0:  # -- position loop -----------------------------------
+        if c_pos == 0:  # -- position loop (+ encoder plausibility) ------------------
             c_pos = n_pos
-            enabled = ref_enabled[tick]
-            enc1 = _read_encoder(ctrl, 0, plant[0, X_THL], quantum, t, stuck_side, stuck_from_us)
-            enc2 = _read_encoder(ctrl, 1, plant[1, X_THL], quantum, t, stuck_side, stuck_from_us)
+            enabled = ref[R_ENABLED, tick] > 0.5
+            stuck = t >= stuck_from_us
+            enc1 = _encoder(th1, enc1, quantum, stuck and stuck_side == 1)
+            enc2 = _encoder(th2, enc2, quantum, stuck and stuck_side == 2)
             if enabled:
+                theta_ref, e_ref = ref[R_THETA, tick], ref[R_E, tick]
                 if cross:
-                    u1, u2 = position_cross_coupled(ref_theta[tick], ref_e[tick], enc1, enc2,
-                                                    kp1, fw[K_DKP], fw[K_PLIM], fw[K_DLIM])
+                    v1, v2 = position_cross_coupled(theta_ref, e_ref, enc1, enc2, kp, kpd,
+                                                    plim, dlim)
                 else:
-                    u1, u2 = position_parallel(ref_theta[tick], ref_e[tick], enc1, enc2,
-                                               kp1, kp1, fw[K_PLIM])
-                ctrl[0, C_WREF] = ref_w[tick] + ref_de[tick] + u1
-                ctrl[1, C_WREF] = ref_w[tick] - ref_de[tick] + u2
-            for s in range(2):
-                enc = ctrl[s, C_ENC]
-                if enabled and abs(ctrl[s, C_WMEAS]) > fw[K_STUCK_W] and enc == ctrl[s, C_ENCCHK]:
-                    ctrl[s, C_STILL] += t_pos * 1e6
-                    if ctrl[s, C_STILL] >= fw[K_STUCK_US]:
-                        faults |= ENCODER
-                else:
-                    ctrl[s, C_STILL] = 0.0
-                ctrl[s, C_ENCCHK] = enc
-                if not enabled:
-                    ctrl[s, C_WREF] = 0.0
-                    ctrl[s, C_WINT] = 0.0
-                    ctrl[s, C_IREF] = 0.0
-                    ctrl[s, C_IINT] = 0.0
-                    ctrl[s, C_UCMD] = 0.0
+                    v1, v2 = position_parallel(theta_ref, e_ref, enc1, enc2, kp, kp, plim)
+                wref1 = ref[R_W, tick] + ref[R_DE, tick] + v1
+                wref2 = ref[R_W, tick] - ref[R_DE, tick] + v2
+                still1 = still1 + t_pos * 1e6 if (enc1 == chk1 and abs(wmeas1) > stuck_w) else 0.0
+                still2 = still2 + t_pos * 1e6 if (enc2 == chk2 and abs(wmeas2) > stuck_w) else 0.0
+                if still1 >= stuck_us or still2 >= stuck_us:
+                    faults |= ENCODER
+            else:
+                wref1 = wref2 = still1 = still2 = 0.0
+            chk1, chk2 = enc1, enc2
+            c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
             tick += 1
         c_pos -= 1
-        if c_spd == 0:  # -- speed loop (electrical speed) -------------------
+        if c_spd == 0:  # -- speed loop -----------------------------------------------
             c_spd = n_spd
-            for s in range(2):
-                w = (plant[s, X_PHIM] - ctrl[s, C_PHIPREV]) / t_spd
-                ctrl[s, C_PHIPREV] = plant[s, X_PHIM]
-                ctrl[s, C_WMEAS] = w
-                if abs(w) > fw[K_WTRIP]:
-                    faults |= OVER_SPEED
-                if enabled:
-                    poles = sp[s, P_POLES]
-                    err = poles * (sp[s, P_Z] * ctrl[s, C_WREF] - w)
-                    ctrl[s, C_IREF], ctrl[s, C_WINT] = pi_step(
-                        err, ctrl[s, C_WINT], fw[K_SKP], fw[K_SKI] * t_spd, fw[K_IMAX])
+            wmeas1, iref1, wint1 = _speed_task(ph1, pp1, wref1, wint1, poles1, ratio1, fw,
+                                               t_spd, enabled)
+            wmeas2, iref2, wint2 = _speed_task(ph2, pp2, wref2, wint2, poles2, ratio2, fw,
+                                               t_spd, enabled)
+            pp1, pp2 = ph1, ph2
+            if abs(wmeas1) > w_trip or abs(wmeas2) > w_trip:
+                faults |= OVER_SPEED
         c_spd -= 1
-        if c_cur == 0:  # -- current loop; voltage applied one period later ---
+        if c_cur == 0:  # -- current loop: the voltage computed now applies next period
             c_cur = n_cur
-            for s in range(2):
-                i_meas = plant[s, X_I] + fw[K_INOISE] * current_noise[k, s]
-                ctrl[s, C_IMEAS] = i_meas
-                if abs(i_meas) > fw[K_ITRIP]:
-                    faults |= OVER_CURRENT
-                plant[s, X_U] = ctrl[s, C_UCMD]
-                if enabled:
-                    ctrl[s, C_UCMD], ctrl[s, C_IINT] = pi_step(
-                        ctrl[s, C_IREF] - i_meas, ctrl[s, C_IINT], fw[K_CKP],
-                        fw[K_CKI] * t_cur, fw[K_UMAX])
+            imeas1 = i1 + i_noise * current_noise[k, 0]
+            imeas2 = i2 + i_noise * current_noise[k, 1]
+            if abs(imeas1) > i_trip or abs(imeas2) > i_trip:
+                faults |= OVER_CURRENT
+            u1, u2 = ucmd1, ucmd2
+            ucmd1, iint1 = _current_task(imeas1, iref1, iint1, fw, t_cur, enabled)
+            ucmd2, iint2 = _current_task(imeas2, iref2, iint2, fw, t_cur, enabled)
         c_cur -= 1
-        # -- plant ----------------------------------------------------------
-        true_force = 0.0
-        for s in range(2):
-            (plant[s, X_I], plant[s, X_WM], plant[s, X_PHIM], plant[s, X_WL], plant[s, X_THL],
-             f) = side_step(plant[s, X_I], plant[s, X_WM], plant[s, X_PHIM], plant[s, X_WL],
-                            plant[s, X_THL], plant[s, X_U], enabled, sp[s], dt, decay[s])
-            true_force += f
+        # -- plant of both sides, then the force sensor --------------------------------
+        i1, wm1, ph1, wl1, th1, c1, s1, f1 = side_step(i1, wm1, ph1, wl1, th1, c1, s1, u1,
+                                                       enabled, sp1, dt, decay1)
+        i2, wm2, ph2, wl2, th2, c2, s2, f2 = side_step(i2, wm2, ph2, wl2, th2, c2, s2, u2,
+                                                       enabled, sp2, dt, decay2)
+        true_force = f1 + f2
         force += (true_force - force) * force_gain
-        # -- telemetry at the end of the step --------------------------------
-        t_end = t + dt_us
+        # -- telemetry at the end of the step ----------------------------------------
         if c_fast == 0:
             c_fast = n_fast
-            fast_out[i_fast, 0] = force + fw[K_FNOISE] * force_noise[i_fast]
-            fast_out[i_fast, 1] = _read_encoder(ctrl, 0, plant[0, X_THL], quantum, t_end,
-                                                stuck_side, stuck_from_us)
-            fast_out[i_fast, 2] = _read_encoder(ctrl, 1, plant[1, X_THL], quantum, t_end,
-                                                stuck_side, stuck_from_us)
+            stuck = t + dt_us >= stuck_from_us
+            enc1 = _encoder(th1, enc1, quantum, stuck and stuck_side == 1)
+            enc2 = _encoder(th2, enc2, quantum, stuck and stuck_side == 2)
+            fast_out[i_fast, 0] = force + f_noise * force_noise[i_fast]
+            fast_out[i_fast, 1] = enc1
+            fast_out[i_fast, 2] = enc2
             i_fast += 1
         c_fast -= 1
         if c_slow == 0:
             c_slow = n_slow
-            slow_out[i_slow, 0] = ctrl[0, C_WMEAS]
-            slow_out[i_slow, 1] = ctrl[1, C_WMEAS]
-            slow_out[i_slow, 2] = ctrl[0, C_IMEAS]
-            slow_out[i_slow, 3] = ctrl[1, C_IMEAS]
+            slow_out[i_slow, 0] = wmeas1
+            slow_out[i_slow, 1] = wmeas2
+            slow_out[i_slow, 2] = imeas1
+            slow_out[i_slow, 3] = imeas2
             i_slow += 1
         c_slow -= 1
+    plant[0, X_I], plant[0, X_WM], plant[0, X_PHIM] = i1, wm1, ph1
+    plant[0, X_WL], plant[0, X_THL], plant[0, X_U] = wl1, th1, u1
+    plant[1, X_I], plant[1, X_WM], plant[1, X_PHIM] = i2, wm2, ph2
+    plant[1, X_WL], plant[1, X_THL], plant[1, X_U] = wl2, th2, u2
+    ctrl[0, C_IINT], ctrl[0, C_UCMD], ctrl[0, C_WINT] = iint1, ucmd1, wint1
+    ctrl[1, C_IINT], ctrl[1, C_UCMD], ctrl[1, C_WINT] = iint2, ucmd2, wint2
+    ctrl[0, C_IREF], ctrl[0, C_WREF], ctrl[0, C_PHIPREV] = iref1, wref1, pp1
+    ctrl[1, C_IREF], ctrl[1, C_WREF], ctrl[1, C_PHIPREV] = iref2, wref2, pp2
+    ctrl[0, C_WMEAS], ctrl[0, C_IMEAS] = wmeas1, imeas1
+    ctrl[1, C_WMEAS], ctrl[1, C_IMEAS] = wmeas2, imeas2
+    ctrl[0, C_ENC], ctrl[0, C_STILL], ctrl[0, C_ENCCHK] = enc1, still1, chk1
+    ctrl[1, C_ENC], ctrl[1, C_STILL], ctrl[1, C_ENCCHK] = enc2, still2, chk2
     glob[G_FORCE] = force
     glob[G_ENABLED] = 1.0 if enabled else 0.0
     glob[G_TRUE_FORCE] = true_force

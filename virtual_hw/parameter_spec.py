@@ -20,10 +20,11 @@ _MISSING: Any = dataclasses.MISSING
 
 def spec(unit: str, lo: float | None = None, hi: float | None = None, *,
          lo_open: bool = False, choices: tuple[Any, ...] | None = None,
-         default: Any = _MISSING) -> Any:
+         default: Any = _MISSING, allow_inf: bool = False) -> Any:
     """A dataclass field with its unit and valid range (``lo``..``hi``, inclusive
     unless ``lo_open``), or a set of ``choices``."""
-    metadata = {"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices}
+    metadata = {"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices,
+                "allow_inf": allow_inf}
     if default is _MISSING:
         return dataclasses.field(metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -45,6 +46,8 @@ def _expected(kind: str, meta: dict[str, Any]) -> str:
         parts.append(f"{'>' if meta.get('lo_open') else '>='} {lo:g}")
     elif hi is not None:
         parts.append(f"<= {hi:g}")
+    if meta.get("allow_inf"):
+        parts.append("or inf")
     unit = meta.get("unit")
     if unit:
         parts.append(f"({unit})")
@@ -80,7 +83,7 @@ def coerce(key: str, value: Any, hint: Any, meta: dict[str, Any]) -> Any:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise fail()
         out = float(value)
-        if not math.isfinite(out):
+        if math.isnan(out) or (math.isinf(out) and not (meta.get("allow_inf") and out > 0)):
             raise fail()
     elif hint is str:
         if not isinstance(value, str):

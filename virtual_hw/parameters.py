@@ -28,7 +28,6 @@ from virtual_hw.interface import LinkDefects
 from virtual_hw.parameter_spec import build, spec
 
 
-
 def _pos(unit: str, hi: float | None = None) -> Any:
     return spec(unit, 0.0, hi, lo_open=True)
 
@@ -186,7 +185,8 @@ class ActuatorConfig:
                                for name in _SECTIONS}
         out["defects"] = dataclasses.asdict(self.defects)
         sup = self.supervisor
-        out["supervisor"] = dataclasses.asdict(sup) if dataclasses.is_dataclass(sup) else dict(sup)
+        is_record = dataclasses.is_dataclass(sup) and not isinstance(sup, type)
+        out["supervisor"] = dataclasses.asdict(sup) if is_record else dict(sup)
         return out
 
     @property

@@ -32,7 +32,26 @@ from virtual_hw.interface import (
     DriveIdentity,
     TelemetryBlock,
 )
-from virtual_hw.kernel import G_TRUE_FORCE, N_GLOBAL, run_block
+from virtual_hw.kernel import (
+    G_TRUE_FORCE,
+    N_GLOBAL,
+    N_REFERENCE,
+    N_TIMING,
+    R_DE,
+    R_E,
+    R_ENABLED,
+    R_THETA,
+    R_W,
+    T_CUR,
+    T_DT,
+    T_N,
+    T_POS,
+    T_SPD,
+    T_STUCK_FROM,
+    T_STUCK_SIDE,
+    T_T0,
+    run_block,
+)
 from virtual_hw.loops import (
     C_ENC,
     C_ENCCHK,
@@ -89,8 +108,13 @@ class VirtualDrive:
         self._supervisor = Supervisor(config.command_limits, config.supervisor,
                                       self._identity_for(Strategy(chosen)), Strategy(chosen))
         d = config.defects
-        self._stuck_side = d.stuck_encoder_side
-        self._stuck_from_us = round(d.stuck_encoder_from_s * 1e6)
+        self._timing = np.zeros(N_TIMING, dtype=np.int64)
+        self._timing[T_DT] = self._dt_us
+        self._timing[T_CUR] = self._current_period_us
+        self._timing[T_SPD] = self._speed_period_us
+        self._timing[T_POS] = self._position_period_us
+        self._timing[T_STUCK_SIDE] = d.stuck_encoder_side
+        self._timing[T_STUCK_FROM] = round(d.stuck_encoder_from_s * 1e6)
         self._time_us = 0  # drive time (last until_us)
         self._sim_us = 0  # time the plant is integrated to (a multiple of the step)
 
@@ -176,27 +200,33 @@ class VirtualDrive:
         ticks = np.arange(-(-t0 // period) * period, t_end, period, dtype=np.int64)
         status_times = _grid(previous, until_us, STATUS_PERIOD_US)
         planned_status = status_times[status_times <= t_end]
-        plan_times = np.union1d(ticks, planned_status)
+        plan_times = self._plan_times(ticks, planned_status, t_end)
         plan = self._supervisor.plan(plan_times)
-        at_ticks = np.searchsorted(plan_times, ticks)
+        n_ticks = ticks.shape[0]
+        at_ticks: slice | IntArray = slice(0, n_ticks)
+        if plan_times.shape[0] > n_ticks + 1:
+            at_ticks = np.searchsorted(plan_times, ticks)
         fast_times = _grid(t0, t_end, FAST_PERIOD_US)
         slow_times = _grid(t0, t_end, SLOW_PERIOD_US)
         fast = np.empty((fast_times.shape[0], 3))
         slow = np.empty((slow_times.shape[0], 4))
         faults = 0
         if n_steps:
+            ref = np.empty((N_REFERENCE, n_ticks))
+            ref[R_THETA] = plan.mean_angle_rad[at_ticks]
+            ref[R_E] = plan.half_difference_rad[at_ticks]
+            ref[R_DE] = plan.half_difference_rate_rad_s[at_ticks]
+            ref[R_W] = plan.speed_rad_s[at_ticks]
+            ref[R_ENABLED] = plan.enabled[at_ticks]
+            timing = self._timing.copy()
+            timing[T_T0] = t0
+            timing[T_N] = n_steps
+            current_noise = self._current_rng.standard_normal((n_steps, 2), dtype=np.float32)
+            force_noise = self._force_rng.standard_normal((fast_times.shape[0],), dtype=np.float32)
             faults = run_block(
                 self._plant, self._ctrl, self._glob, self._side, self._fw,
-                int(self._supervisor.strategy), t0, n_steps, dt,
-                self._current_period_us, self._speed_period_us, period,
-                np.ascontiguousarray(plan.mean_angle_rad[at_ticks]),
-                np.ascontiguousarray(plan.half_difference_rad[at_ticks]),
-                np.ascontiguousarray(plan.half_difference_rate_rad_s[at_ticks]),
-                np.ascontiguousarray(plan.speed_rad_s[at_ticks]),
-                np.ascontiguousarray(plan.enabled[at_ticks]),
-                self._current_rng.standard_normal((n_steps, 2)),
-                self._force_rng.standard_normal(fast_times.shape[0]),
-                self._stuck_side, self._stuck_from_us, fast, slow)
+                int(self._supervisor.strategy), timing, ref, current_noise, force_noise,
+                fast, slow)
         self._sim_us = t_end
         self._time_us = until_us
         at_status = np.searchsorted(plan_times, planned_status)
@@ -213,6 +243,14 @@ class VirtualDrive:
         state[n_planned:] = int(self._supervisor.state)
         bits[n_planned:] = self._supervisor.fault_bits
         return self._telemetry(fast_times, fast, slow_times, slow, status_times, state, bits)
+
+    def _plan_times(self, ticks: IntArray, status: IntArray, t_end: int) -> IntArray:
+        """Position-loop times plus the status times that are not among them."""
+        if status.shape[0] == 0:
+            return ticks
+        if STATUS_PERIOD_US % self._position_period_us == 0:  # all but t_end are ticks
+            return np.append(ticks, t_end) if status[-1] == t_end else ticks
+        return np.union1d(ticks, status)
 
     def _telemetry(self, fast_times: IntArray, fast: npt.NDArray[np.float64],
                    slow_times: IntArray, slow: npt.NDArray[np.float64],

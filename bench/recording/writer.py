@@ -30,6 +30,7 @@ from bench.recording import schemas
 from bench.recording.events import RESERVED_FIELDS
 from bench.recording.frame_check import FrameClassifier, stats_metadata
 from bench.recording.frame_decoder import TIME_FULL, TIME_NONE, build_decoders
+from bench.recording.mcap_fast import FastWriter
 from drivers.codec import Codec, dbc_path
 from drivers.drive_time import extend_u32, place_low_bits_scalar
 from drivers.e2e import FrameCheck, FrameStats
@@ -86,8 +87,12 @@ class Recorder(can.Listener):
             self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in finish)
         except OSError as exc:
             raise RecordingError(f"cannot create recording {self.path}: {exc}") from exc
-        self._writer = Writer(self._file, chunk_size=MAX_CHUNK_BYTES,
-                              compression=_COMPRESSION[compression])
+        try:
+            self._writer: Writer = FastWriter(self._file, chunk_size=MAX_CHUNK_BYTES,
+                                              compression=_COMPRESSION[compression])
+        except RuntimeError:  # another mcap release: the stock writer, slower but the same bytes
+            self._writer = Writer(self._file, chunk_size=MAX_CHUNK_BYTES,
+                                  compression=_COMPRESSION[compression])
         self._writer.start(profile=schemas.PROFILE, library=f"actuator-bench {__version__}")
         self._register_channels()
         self._pending: list[Any] = []

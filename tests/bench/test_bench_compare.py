@@ -222,3 +222,12 @@ def test_rules_come_from_the_spec_file() -> None:
     expected = first.regression.worse_by
     assert (rule.relative if first.regression.relative else rule.absolute) == expected
     assert lookup("no_such_procedure", "x") is None
+
+
+def test_measurements_without_values_are_named_in_a_warning() -> None:
+    procedure = ProcedureResult("step", (MeasurementResult.error(
+        "step", "settling_time", SETTLE, "telemetry lost"),))
+    broken = RunRecord.from_scored(ScoredRun((procedure,), "s1"))
+    comparison = compare_runs([broken], [broken])
+    assert not comparison.regressions
+    assert any("step.settling_time" in w for w in comparison.warnings)

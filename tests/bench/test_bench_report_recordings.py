@@ -39,7 +39,7 @@ US = 1_000_000
 FREQUENCY_HZ = 21.5
 BASE_N, STEP_N = 600.0, 300.0
 START_US = 200_000
-SETTLE_US, OBSERVE_US = 1_000_000, 1_500_000  # the procedure's default settle/observe
+SETTLE_US, OBSERVE_US = 1_000_000, 2_000_000  # observe: the spec's 0..2 s span after the step
 
 
 def _frame(tx: Transmitter, name: str, signals: dict[str, float], stamp: float,
@@ -173,7 +173,7 @@ def test_html_plots_a_recording_without_the_scorer(recordings: dict[str, Path],
     settle = MeasurementResult.judged("amplitude_step", "settling_time", 0.1,
                                       Limit(high=0.5, unit="s"), 0.01,
                                       {"entered_us": 1_302_000.0, "band_half_width": 45.0})
-    scored = ScoredRun((ProcedureResult("amplitude_step", (settle,), START_US, 2_701_000),
+    scored = ScoredRun((ProcedureResult("amplitude_step", (settle,), START_US, 3_201_000),
                         ProcedureResult("phase_step", (settle,), 0, 1)), "x")
     with Recording.open(path) as recording:
         record = RunRecord.from_recording(path, scored, recording=recording)

@@ -59,7 +59,7 @@ def test_inspect(log: Path) -> None:
 
 def test_plot(log: Path, tmp_path: Path) -> None:
     out_png = tmp_path / "p.png"
-    code, out, err = run("plot", str(log), "--signal", "Force", "--signal",
+    code, _, err = run("plot", str(log), "--signal", "Force", "--signal",
                          "TelemetryPosition.Position1", "--procedure", "amp_step", "-o",
                          str(out_png))
     assert code == 0, err

@@ -133,7 +133,8 @@ def test_truncation_at_many_cut_points(recording: tuple[Path, list], tmp_path: P
         _check_cut(full, cut, tmp_path, len(frames), recover_too=i % 10 == 0)
 
 
-@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(fraction=st.floats(min_value=0.0, max_value=1.0, exclude_max=True))
 def test_truncation_at_arbitrary_byte(recording: tuple[Path, list], tmp_path: Path,
                                       fraction: float) -> None:

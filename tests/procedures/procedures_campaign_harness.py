@@ -14,8 +14,9 @@ from typing import Any
 import can
 
 from drivers.client import DriveClient
+from drivers.errors import DriverError
 from drivers.protocol import Strategy
-from procedures.procedure import Procedure, ProcedureContext
+from procedures.procedure import Procedure, ProcedureContext, Progress
 from virtual_hw.interface import DriveModel, LinkDefects
 from virtual_hw.node import VirtualActuatorNode
 
@@ -45,8 +46,13 @@ def record_campaign(path: Path, model: DriveModel, procedures: Sequence[Procedur
                     strategy: Strategy = Strategy.CROSS_COUPLED,
                     link_defects: LinkDefects | None = None,
                     finish_run: bool = True,
-                    before: Callable[[DriveClient, Any], None] | None = None) -> Path:
-    """Run ``procedures`` on ``model`` and write the recording to ``path``."""
+                    before: Callable[[DriveClient, Any], None] | None = None,
+                    progress: Callable[[Progress], None] | None = None) -> Path:
+    """Run ``procedures`` on ``model`` and write the recording to ``path``.
+
+    A procedure that raises ends the run like ``bench run`` would: an abort event and
+    no run_end (the exception is swallowed; the recording says what happened).
+    """
     from bench.recording.writer import Recorder
 
     with lockstep_client(model, link_defects=link_defects) as client:
@@ -59,9 +65,15 @@ def record_campaign(path: Path, model: DriveModel, procedures: Sequence[Procedur
                            procedures=[p.name for p in procedures])
             if before is not None:
                 before(client, recorder)
-            ctx = ProcedureContext(client=client, event=recorder.event)
-            for procedure in procedures:
-                procedure.run(ctx)
+            ctx = ProcedureContext(client=client, event=recorder.event,
+                                   progress=progress or (lambda _: None))
+            try:
+                for procedure in procedures:
+                    procedure.run(ctx)
+            except DriverError as exc:
+                recorder.event("abort", drive_time_us=client.drive_time_us,
+                               reason=f"{type(exc).__name__}: {exc}")
+                return path
             if finish_run:
                 recorder.event("run_end", drive_time_us=client.drive_time_us)
         finally:

@@ -1,0 +1,43 @@
+"""``bench score``: score a recording against the spec and print the verdicts."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+
+@click.command("score")
+@click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--spec", "spec_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Spec file to score against (default: the Table 4 spec).")
+@click.option("--json", "as_json", is_flag=True,
+              help="Print the run record as JSON instead of the table.")
+def command(log: Path, spec_path: Path | None, as_json: bool) -> None:
+    """Score LOG (an .mcap recording) against the spec and print each measurement's
+    value, limit, uncertainty, verdict and reason.
+
+    Scoring is a pure function of the recording and the spec: re-scoring a file
+    gives the same results, and a new spec re-judges it without re-running.
+    Exits 0 if every measurement passed, 1 on a failure, 3 on an error or an
+    inconclusive result, 2 for bad input.
+    """
+    import sys
+
+    from bench.errors import UsageError
+    from bench.exit_codes import ExitCode
+    from bench.reports.terminal import write_terminal
+    from bench.scored_recording import is_recording, load_spec_for, score_to_record
+    from procedures.results import Outcome
+
+    if not is_recording(log):
+        raise UsageError(f"{log}: expected an MCAP recording (.mcap), but got {log.suffix!r}")
+    spec = load_spec_for(spec_path)
+    record = score_to_record(log, spec, spec_path)
+    if as_json:
+        click.echo(record.to_json())
+    else:
+        write_terminal(record, None, log.parent, stream=sys.stdout)
+    codes = {Outcome.PASS: ExitCode.PASS, Outcome.FAIL: ExitCode.FAIL,
+             Outcome.INCONCLUSIVE: ExitCode.ERROR, Outcome.ERROR: ExitCode.ERROR}
+    raise SystemExit(int(codes[record.outcome]))

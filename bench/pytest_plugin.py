@@ -1,0 +1,279 @@
+"""pytest plugin ``actuator_bench``: write acceptance tests as ordinary pytest tests.
+
+Installed with the project (entry point ``pytest11``), so any test suite gets::
+
+    def test_amplitude_step_passes(bench):
+        run = bench.run("amplitude_step")          # record, then score like `bench score`
+        assert run.outcome.value == "PASS", run.reason
+
+    def test_drive_answers(drive_client):
+        assert drive_client.identity().firmware_version >= (1, 0, 0)
+
+    @pytest.mark.hil                               # only with a real bus configured
+    def test_on_the_rig(bench): ...
+
+By default the fixtures run against a fresh embedded virtual actuator (physics
+model, lockstep clock) per test. ``--bench-interface/--bench-channel/
+--bench-bitrate/--bench-bus-kwarg`` or ``--bench-station FILE`` put them on a
+real bus (or a virtual actuator served elsewhere), realtime clock by default.
+Tests marked ``hil`` are skipped unless such a bus is configured.
+
+Fixtures: ``bench_config`` (the options), ``bench_bus`` (a python-can bus),
+``drive_client`` (a started :class:`drivers.client.DriveClient`, strategy
+selected), ``bench_spec`` (the loaded spec), ``bench_procedures`` (name ->
+procedure instance), ``bench_recorder`` (a :class:`bench.recording.writer.Recorder`
+on ``tmp_path`` listening to the client) and ``bench`` (:class:`BenchHarness`:
+run procedures, record, score).
+
+The module imports nothing heavy (no numpy, numba, python-can) until a fixture
+is used, so it costs nothing in test runs that do not use it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+HIL_MARKER = "hil: needs real actuator hardware on a CAN bus (skipped unless a bus is configured)"
+START_TIME_US = 20_000  # one DriveStatus period: drive time is known after it
+
+
+@dataclass(frozen=True)
+class BenchConfig:
+    """The plugin's options, resolved."""
+
+    bus: Any = None  # drivers.bus.BusConfig, or None for the embedded virtual actuator
+    station: Any = None  # drivers.station.Station
+    clock: str = "lockstep"
+    strategy: str = "cross-coupled"
+    spec_path: Path | None = None
+    virtual_overrides: tuple[str, ...] = field(default_factory=tuple)
+
+    @property
+    def real_bus(self) -> bool:
+        return self.bus is not None
+
+
+def pytest_addoption(parser: pytest.Parser) -> None:
+    group = parser.getgroup("actuator_bench", "actuator test bench (bench.pytest_plugin)")
+    group.addoption("--bench-interface", default=None, metavar="NAME",
+                    help="python-can interface of the drive's bus (default: embedded virtual "
+                         "actuator)")
+    group.addoption("--bench-channel", default=None, metavar="CHANNEL", help="bus channel")
+    group.addoption("--bench-bitrate", default=None, type=int, metavar="BIT/S",
+                    help="bus bitrate")
+    group.addoption("--bench-bus-kwarg", action="append", default=[], metavar="KEY=VALUE",
+                    help="extra interface keyword argument (repeatable)")
+    group.addoption("--bench-station", default=None, metavar="FILE",
+                    help="station file (TOML) with the bus, DUT and limits")
+    group.addoption("--bench-clock", default=None, choices=("lockstep", "realtime"),
+                    help="drive-time clock (default: lockstep virtual, realtime on a bus)")
+    group.addoption("--bench-strategy", default="cross-coupled",
+                    choices=("parallel", "cross-coupled"), help="control strategy to select")
+    group.addoption("--bench-spec", default=None, metavar="FILE",
+                    help="spec file (default: the packaged Table 4 spec)")
+    group.addoption("--bench-virtual-set", action="append", default=[],
+                    metavar="SECTION.KEY=VALUE",
+                    help="embedded virtual actuator parameter or defect override (repeatable)")
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    config.addinivalue_line("markers", HIL_MARKER)
+
+
+def _real_bus_requested(config: pytest.Config) -> bool:
+    return any(config.getoption(name) not in (None, [])
+               for name in ("--bench-interface", "--bench-channel", "--bench-bitrate",
+                            "--bench-bus-kwarg", "--bench-station"))
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    if _real_bus_requested(config):
+        return
+    skip = pytest.mark.skip(reason="hil test: no real CAN bus configured (give --bench-interface "
+                                   "/--bench-channel or --bench-station)")
+    for item in items:
+        if item.get_closest_marker("hil") is not None:
+            item.add_marker(skip)
+
+
+# -- fixtures -------------------------------------------------------------------------------
+@pytest.fixture(scope="session")
+def bench_config(pytestconfig: pytest.Config) -> BenchConfig:
+    """The bench options of this test session (bus, station, clock, strategy, spec)."""
+    from drivers.options import bus_config_from_options, station_from_options
+
+    station = station_from_options(pytestconfig.getoption("--bench-station"))
+    bus = None
+    if _real_bus_requested(pytestconfig):
+        bus = bus_config_from_options(
+            interface=pytestconfig.getoption("--bench-interface"),
+            channel=pytestconfig.getoption("--bench-channel"),
+            bitrate=pytestconfig.getoption("--bench-bitrate"),
+            bus_kwarg=tuple(pytestconfig.getoption("--bench-bus-kwarg")),
+            station=station)
+    clock = pytestconfig.getoption("--bench-clock") or ("lockstep" if bus is None
+                                                        else "realtime")
+    spec = pytestconfig.getoption("--bench-spec")
+    return BenchConfig(bus=bus, station=station, clock=clock,
+                       strategy=pytestconfig.getoption("--bench-strategy"),
+                       spec_path=Path(spec) if spec else None,
+                       virtual_overrides=tuple(pytestconfig.getoption("--bench-virtual-set")))
+
+
+@pytest.fixture(scope="session")
+def _bench_shared_bus(bench_config: BenchConfig) -> Iterator[Any]:
+    """The configured real bus, opened once per session (None when virtual)."""
+    if bench_config.bus is None:
+        yield None
+        return
+    from drivers.bus import open_bus
+
+    bus = open_bus(bench_config.bus)
+    try:
+        yield bus
+    finally:
+        bus.shutdown()
+
+
+@pytest.fixture()
+def bench_bus(bench_config: BenchConfig, _bench_shared_bus: Any) -> Iterator[Any]:
+    """A python-can bus with the drive on it: the configured bus, or a fresh virtual actuator."""
+    if _bench_shared_bus is not None:
+        yield _bench_shared_bus
+        return
+    import can
+
+    from virtual_hw.embedded import start_embedded
+    from virtual_hw.parameters import load_config
+    from virtual_hw.simulation import VirtualDrive
+
+    actuator_config = load_config(None, bench_config.virtual_overrides)
+    actuator = start_embedded(lambda: VirtualDrive(actuator_config),
+                              clock=bench_config.clock,  # type: ignore[arg-type]
+                              link_defects=actuator_config.link_defects)
+    try:
+        bus = can.Bus(interface="virtual", channel=actuator.channel)
+        try:
+            yield bus
+        finally:
+            bus.shutdown()
+    finally:
+        actuator.stop()
+
+
+@pytest.fixture()
+def drive_client(bench_config: BenchConfig, bench_bus: Any) -> Iterator[Any]:
+    """A started DriveClient on ``bench_bus`` with the strategy selected; disabled after."""
+    from drivers.client import DriveClient
+    from drivers.errors import DriverError
+    from drivers.limits import CommandLimits
+    from drivers.protocol import Strategy
+
+    limits = bench_config.station.limits if bench_config.station is not None else CommandLimits()
+    client = DriveClient(bench_bus, clock=bench_config.clock,  # type: ignore[arg-type]
+                         limits=limits)
+    client.start()
+    try:
+        client.advance_until(client.drive_time_us + START_TIME_US)
+        client.select_strategy(Strategy.from_label(bench_config.strategy))
+        yield client
+    finally:
+        try:
+            client.disable()
+        except DriverError:
+            pass  # the test may have broken the link on purpose
+        finally:
+            client.close()
+
+
+@pytest.fixture(scope="session")
+def bench_spec(bench_config: BenchConfig) -> Any:
+    """The spec (``--bench-spec`` or Table 4) with the station's overrides applied."""
+    from procedures.spec import apply_overrides, load_spec
+
+    spec = load_spec(bench_config.spec_path)
+    station = bench_config.station
+    if station is not None and station.spec_overrides:
+        spec = apply_overrides(spec, station.spec_overrides)
+    return spec
+
+
+@pytest.fixture(scope="session")
+def bench_procedures() -> Callable[..., Any]:
+    """``bench_procedures(name, parameters=None)``: a procedure of the registry."""
+    from procedures.registry import get_procedure
+
+    return get_procedure
+
+
+@pytest.fixture()
+def bench_recorder(drive_client: Any, tmp_path: Path) -> Iterator[Any]:
+    """A Recorder writing ``tmp_path/bench.mcap``, listening to ``drive_client``."""
+    from bench.recording.writer import Recorder
+
+    recorder = Recorder(tmp_path / "bench.mcap")
+    drive_client.add_listener(recorder)
+    try:
+        yield recorder
+    finally:
+        drive_client.remove_listener(recorder)
+        recorder.finish()
+
+
+class BenchHarness:
+    """Runs procedures on the drive client, records each call to its own MCAP file, scores it."""
+
+    def __init__(self, client: Any, spec: Any, out_dir: Path, strategy: str) -> None:
+        self.client = client
+        self.spec = spec
+        self.out_dir = out_dir
+        self.strategy = strategy
+        self.recordings: list[Path] = []
+
+    def record(self, *names: str) -> Path:
+        """Run the procedures ``names`` (default: all) and return the finished recording."""
+        from bench.recording.writer import Recorder
+        from procedures.procedure import ProcedureContext
+        from procedures.registry import all_procedures, get_procedure
+
+        procedures = [get_procedure(n) for n in names] if names else list(all_procedures())
+        path = self.out_dir / f"bench_{len(self.recordings)}.mcap"
+        recorder = Recorder(path)
+        self.client.add_listener(recorder)
+        try:
+            recorder.add_metadata("dut", {"strategy": self.strategy})
+            recorder.add_metadata("spec", {"path": self.spec.path, "hash": self.spec.hash})
+            recorder.add_metadata("run", {"clock_mode": self.client.clock})
+            recorder.event("run_start", drive_time_us=self.client.drive_time_us,
+                           procedures=[p.name for p in procedures])
+            ctx = ProcedureContext(client=self.client, event=recorder.event, spec=self.spec)
+            for procedure in procedures:
+                procedure.run(ctx)
+            recorder.event("run_end", drive_time_us=self.client.drive_time_us)
+        finally:
+            self.client.remove_listener(recorder)
+            recorder.finish()
+        self.recordings.append(path)
+        return path
+
+    def score(self, path: str | Path) -> Any:
+        """Score a recording against the spec (``procedures.scoring.score_recording``)."""
+        from procedures.scoring import score_recording
+
+        return score_recording(path, self.spec)
+
+    def run(self, *names: str) -> Any:
+        """Record and score; returns the :class:`procedures.results.ScoredRun`."""
+        return self.score(self.record(*names))
+
+
+@pytest.fixture()
+def bench(drive_client: Any, bench_spec: Any, bench_config: BenchConfig,
+          tmp_path: Path) -> BenchHarness:
+    """A :class:`BenchHarness` on the drive client; recordings go to ``tmp_path``."""
+    return BenchHarness(drive_client, bench_spec, tmp_path, bench_config.strategy)

@@ -1,0 +1,89 @@
+"""Lockstep versus realtime: the same campaign on the same virtual actuator, in one run.
+
+    .venv/bin/python benchmarks/campaign.py [--procedure NAME ...] [--strategy S]
+
+Runs :func:`bench.campaign.run_campaign` on the embedded virtual actuator (nominal
+parameters, physics model) twice with the same procedures: once with the lockstep
+clock, once with the realtime clock, each writing its recording and a JSON run
+record into a temporary directory. Prints, per clock, the wall time of the whole
+run (drive + record + score + JSON report) and of the drive phase alone (first to
+last message of the recording, host time), the drive time covered, and the speed-up
+lockstep / realtime. The drive phase is what the clock changes; scoring costs the
+same in both. Target (issue 6): lockstep at least 20 times faster than realtime.
+
+A short lockstep warm-up run first compiles the numba kernels so their one-time cost
+is not charged to the lockstep measurement. Default procedures: the full campaign.
+The verdicts of both runs are printed too (they should agree).
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from bench.campaign import CampaignSettings, run_campaign
+from bench.recording import Recording
+from drivers.protocol import Strategy
+
+TARGET_SPEED_UP = 20.0
+
+
+@dataclass(frozen=True)
+class Timing:
+    clock: str
+    wall_s: float
+    drive_phase_s: float
+    drive_time_s: float
+    outcome: str
+
+
+def timed_campaign(clock: str, procedures: tuple[str, ...], strategy: Strategy,
+                   out: Path) -> Timing:
+    settings = CampaignSettings(procedures=procedures, strategy=strategy, clock=clock,
+                                out_dir=out, report_formats=("json",),
+                                command_line="benchmarks/campaign.py")
+    started = time.perf_counter()
+    result = run_campaign(settings)
+    wall = time.perf_counter() - started
+    (run,) = result.runs
+    with Recording.open(run.recording_path) as rec:
+        span_s = ((rec.end_ns or 0) - (rec.start_ns or 0)) / 1e9
+    record = run.record
+    drive_s = ((record.end_drive_us or 0) - (record.start_drive_us or 0)) / 1e6
+    return Timing(clock, wall, span_s, drive_s, record.outcome.value)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--procedure", action="append", default=[],
+                        help="procedure to run (repeatable; default: the full campaign)")
+    parser.add_argument("--strategy", default="cross-coupled",
+                        choices=[s.label for s in Strategy])
+    args = parser.parse_args()
+    procedures = tuple(args.procedure)
+    strategy = Strategy.from_label(args.strategy)
+    with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
+        root = Path(tmp)
+        timed_campaign("lockstep", ("minimum_force",), strategy, root / "warmup")
+        lock = timed_campaign("lockstep", procedures, strategy, root / "lockstep")
+        real = timed_campaign("realtime", procedures, strategy, root / "realtime")
+    print(f"campaign: {', '.join(procedures) or 'full Table 4 campaign'} "
+          f"({strategy.label}, embedded virtual actuator)")
+    print(f"{'clock':<9} {'wall s':>8} {'drive phase s':>14} {'drive time s':>13}  verdict")
+    for t in (lock, real):
+        print(f"{t.clock:<9} {t.wall_s:8.2f} {t.drive_phase_s:14.2f} {t.drive_time_s:13.2f}"
+              f"  {t.outcome}")
+    phase_ratio = real.drive_phase_s / lock.drive_phase_s if lock.drive_phase_s else float("inf")
+    wall_ratio = real.wall_s / lock.wall_s if lock.wall_s else float("inf")
+    print(f"speed-up lockstep vs realtime: drive phase {phase_ratio:.1f}x, "
+          f"whole run (incl. scoring) {wall_ratio:.1f}x "
+          f"(target >= {TARGET_SPEED_UP:g}x: {'met' if phase_ratio >= TARGET_SPEED_UP else 'NOT met'})")
+    if lock.outcome != real.outcome:
+        print(f"WARNING: verdicts differ: lockstep {lock.outcome}, realtime {real.outcome}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,88 @@
+"""Ctrl-C / SIGTERM during ``bench run --clock realtime`` (a real subprocess of the CLI).
+
+The run must disable the drive at once, finish a readable recording, and report
+the run as aborted (ERROR, exit code 3).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from bench.recording import Recording
+from bench.run_record import RunRecord
+from drivers.protocol import ControlRequest
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+BENCH = Path(sys.executable).with_name("bench")
+START_TIMEOUT_S = 60.0  # imports + numba compile on a loaded 2-core machine
+RUN_TIMEOUT_S = 60.0
+
+
+def _wait_for_line(stream: list[str], needle: str, proc: subprocess.Popen[str],
+                   timeout_s: float) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not any(needle in line for line in stream):
+        if proc.poll() is not None:
+            pytest.fail(f"bench run ended early ({proc.returncode}): {''.join(stream)}")
+        if time.monotonic() > deadline:
+            pytest.fail(f"no {needle!r} on stderr within {timeout_s} s: {''.join(stream)}")
+        time.sleep(0.05)
+
+
+@pytest.mark.skipif(not BENCH.exists(), reason=f"needs the bench console script at {BENCH}")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_disables_the_drive_and_reports_the_run_aborted(
+        tmp_path: Path, signum: signal.Signals) -> None:
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(
+        [str(BENCH), "run", "--clock", "realtime", "--procedure", "synchronization",
+         "--out", str(tmp_path), "--report", "json"],
+        cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stderr: list[str] = []
+    reader = threading.Thread(target=lambda: stderr.extend(iter(proc.stderr.readline, "")),
+                              daemon=True)  # type: ignore[union-attr]
+    reader.start()
+    try:
+        _wait_for_line(stderr, "procedure 1/1 synchronization", proc, START_TIMEOUT_S)
+        time.sleep(1.5)  # mid-procedure: the drive is spinning
+        proc.send_signal(signum)
+        proc.communicate(timeout=RUN_TIMEOUT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        reader.join(timeout=5)
+    text = "".join(stderr)
+    assert proc.returncode == 3, text
+    assert "ABORTED" in text
+    assert signum.name in text
+
+    (recording_path,) = tmp_path.glob("*.mcap")
+    with Recording.open(recording_path) as rec:
+        assert not rec.truncated
+        events = rec.events()
+        (abort,) = [e for e in events if e.kind == "abort"]
+        assert signum.name in abort.fields["reason"]
+        control = rec.signals("Control")
+        requests = [int(v) for v in control["Request"]]
+        log_ns = [int(v) for v in control.log_time_ns]
+        disables = [t for r, t in zip(requests, log_ns, strict=True)
+                    if r == ControlRequest.DISABLE]
+        assert disables, "no disable frame in the recording"
+        assert disables[0] >= abort.log_time_ns
+        assert (disables[0] - abort.log_time_ns) / 1e9 < 0.5  # sent at once
+        ended = [e for e in events if e.kind == "run_end"]
+        assert ended and ended[-1].fields["aborted"] is True
+
+    (record_path,) = tmp_path.glob("*.json")
+    record = RunRecord.load(record_path)
+    assert record.outcome.value == "ERROR"
+    assert "aborted" in record.reason and signum.name in record.reason

@@ -1,0 +1,38 @@
+"""FastWriter writes exactly the bytes of the mcap library's own Writer."""
+
+from __future__ import annotations
+
+import io
+import random
+
+from mcap.reader import make_reader
+from mcap.writer import Writer
+
+from bench.recording.mcap_fast import FastWriter
+
+
+def _write(writer_type: type[Writer], chunk_size: int) -> bytes:
+    rng = random.Random(7)
+    out = io.BytesIO()
+    writer = writer_type(out, chunk_size=chunk_size)
+    writer.start(profile="", library="test")
+    schema = writer.register_schema("s", "jsonschema", b"{}")
+    channels = [writer.register_channel(f"/c{i}", "json", schema) for i in range(3)]
+    for i in range(3000):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 40)))
+        log = 1_000_000 * i + rng.randrange(-5000, 5000)  # not strictly in order
+        writer.add_message(channels[i % 3], log, data, log + 7, sequence=i)
+        if i % 700 == 0:
+            writer.add_metadata("m", {"i": str(i)})
+            writer.flush()
+    writer.finish()
+    return out.getvalue()
+
+
+def test_fast_writer_output_is_identical() -> None:
+    for chunk_size in (1024, 64 * 1024, 16 * 1024 * 1024):
+        stock = _write(Writer, chunk_size)
+        fast = _write(FastWriter, chunk_size)
+        assert fast == stock
+    reader = make_reader(io.BytesIO(fast), validate_crcs=True)
+    assert sum(1 for _ in reader.iter_messages()) == 3000

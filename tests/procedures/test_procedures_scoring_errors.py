@@ -1,0 +1,122 @@
+"""Data problems become ERROR outcomes with their reason, never exceptions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from procedures_campaign_harness import record_campaign
+
+from drivers.protocol import DriveState, FaultBit
+from procedures.procedure import Progress
+from procedures.registry import get_procedure
+from procedures.results import Outcome
+from procedures.scoring import score_recording
+from procedures.spec import load_spec
+from procedures.window import ProcedureWindow, ReferenceTimeline
+from virtual_hw.ideal_model import build_ideal_drive
+from virtual_hw.interface import LinkDefects
+
+
+def _amplitude_step_measurements(path: Path) -> dict[str, object]:
+    run = score_recording(path, load_spec())
+    (procedure,) = run.procedures
+    return {"run": run, "procedure": procedure,
+            "by_name": {m.name: m for m in procedure.measurements}}
+
+
+def test_telemetry_gap_in_the_spans_is_an_error(tmp_path: Path) -> None:
+    # amplitude_step alone: RUNNING after ~1 s of spin-up, step ~2 s later, steady
+    # state 1..2 s after the step; a 100 ms dropout at 4.5 s lies in both spans.
+    path = record_campaign(tmp_path / "gap.mcap", build_ideal_drive(),
+                           [get_procedure("amplitude_step")],
+                           link_defects=LinkDefects(dropout_start_s=4.5,
+                                                    dropout_duration_s=0.1))
+    result = _amplitude_step_measurements(path)
+    procedure = result["procedure"]
+    assert procedure.outcome is Outcome.ERROR  # type: ignore[attr-defined]
+    for m in procedure.measurements:  # type: ignore[attr-defined]
+        assert m.outcome is Outcome.ERROR
+        assert "gap" in m.reason
+    assert result["run"].reason == ""  # type: ignore[attr-defined]
+
+
+def test_frames_failing_their_crc_are_an_error(tmp_path: Path) -> None:
+    path = record_campaign(tmp_path / "crc.mcap", build_ideal_drive(),
+                           [get_procedure("amplitude_step")],
+                           link_defects=LinkDefects(corrupt_every_n=997))
+    procedure = _amplitude_step_measurements(path)["procedure"]
+    for m in procedure.measurements:  # type: ignore[attr-defined]
+        assert m.outcome is Outcome.ERROR
+        assert "CRC" in m.reason
+
+
+def test_a_drive_fault_during_the_procedure_is_an_error_and_aborts_the_run(
+        tmp_path: Path) -> None:
+    model = build_ideal_drive()
+    tripped: list[int] = []
+
+    def trip(progress: Progress) -> None:
+        # between grants the node is idle: latch a fault 3.5 s into the run
+        if not tripped and progress.drive_time_us >= 3_500_000:
+            model.supervisor.fault(model.time_us, int(FaultBit.OVER_CURRENT))
+            tripped.append(progress.drive_time_us)
+
+    path = record_campaign(tmp_path / "fault.mcap", model, [get_procedure("amplitude_step")],
+                           progress=trip)
+    assert tripped
+    result = _amplitude_step_measurements(path)
+    run = result["run"]
+    assert run.outcome is Outcome.ERROR  # type: ignore[attr-defined]
+    assert "aborted" in run.reason  # type: ignore[attr-defined]
+    for m in result["procedure"].measurements:  # type: ignore[attr-defined]
+        assert m.outcome is Outcome.ERROR
+        assert "fault" in m.reason.lower()
+
+
+def _window(**arrays: np.ndarray) -> ProcedureWindow:
+    return ProcedureWindow(procedure="amplitude_step", parameters={}, start_us=0,
+                           end_us=1_000_000, completed=True, reason="", commands=(),
+                           reference=ReferenceTimeline.from_commands(()), **arrays)
+
+
+def test_window_problems_name_gaps_faults_and_bad_frames() -> None:
+    t = np.arange(0, 1_000_000, 1_000, dtype=np.int64)
+    good = _window(force_time_us=t, force_n=np.zeros(t.size))
+    assert good.problems(0, 1_000_000) == []
+    holed = t[(t < 400_000) | (t >= 430_000)]
+    gap = _window(force_time_us=holed, force_n=np.zeros(holed.size))
+    (reason,) = gap.problems(0, 1_000_000)
+    assert "gap of 31 ms at 0.399 s" in reason
+    assert gap.problems(500_000, 1_000_000) == []  # outside the span: no problem
+    status_t = np.arange(0, 1_000_000, 20_000, dtype=np.int64)
+    state = np.where(status_t >= 600_000, DriveState.FAULT, DriveState.RUNNING)
+    bits = np.where(status_t >= 600_000, int(FaultBit.ENCODER), 0)
+    faulted = _window(force_time_us=t, force_n=np.zeros(t.size), status_time_us=status_t,
+                      state=state.astype(np.int64), fault_bits=bits.astype(np.int64))
+    assert faulted.problems(0, 500_000) == []
+    (reason,) = faulted.problems(500_000, 1_000_000)
+    assert reason == "drive fault at 0.600 s (encoder)"
+    bad = _window(force_time_us=t, force_n=np.zeros(t.size),
+                  bad_frame_time_us=np.array([250_000], dtype=np.int64))
+    assert bad.problems(0, 200_000) == []
+    assert "1 frame(s) failed" in bad.problems(200_000, 300_000)[0]
+
+
+def test_recording_without_run_end_sets_the_run_reason(tmp_path: Path) -> None:
+    path = record_campaign(tmp_path / "unfinished.mcap", build_ideal_drive(),
+                           [get_procedure("minimum_force")], finish_run=False)
+    run = score_recording(path, load_spec())
+    assert run.outcome is Outcome.ERROR
+    assert "no run_end" in run.reason
+    assert run.procedures[0].outcome is Outcome.PASS
+
+
+@pytest.mark.parametrize("spec", [None])
+def test_scoring_without_a_spec_is_a_clear_error(tmp_path: Path, spec: object) -> None:
+    from procedures.errors import SpecError
+    from procedures.spec_rules import rule_for
+
+    with pytest.raises(SpecError, match="expected a spec"):
+        rule_for(spec, "amplitude_step", "settling_time")

@@ -1,0 +1,70 @@
+"""SIGINT / SIGTERM to ``bench run --clock realtime``: disable at once, finish, report aborted.
+
+The bench runs phase_step on the embedded virtual actuator with the realtime clock
+in a subprocess. Once the procedure runs, the test sends the signal and notes the
+wall time; the delay to the disable frame is read from the recording's raw channel
+(the log time of the bench's Control(DISABLE) frame, host clock of the same machine).
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import time
+from pathlib import Path
+
+import pytest
+from rel_support import acks_of, bench_run, control_frames, only, stop_process, wait_for_line
+
+from bench.exit_codes import ExitCode
+from bench.recording.reader import Recording
+from drivers.protocol import CommandResult, ControlRequest
+
+DISABLE_DELAY_TARGET_S = 0.100  # issue 7: signal to disable frame under 100 ms
+RUNNING_BEFORE_SIGNAL_S = 1.5  # into the spin-up / settle of phase_step
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_signal_disables_the_drive_and_reports_aborted(tmp_path: Path, signum: int) -> None:
+    proc = bench_run(tmp_path, "--clock", "realtime", "--procedure", "phase_step")
+    lines: list[str] = []
+    try:
+        wait_for_line(proc, "procedure 1/1 phase_step", 60.0, lines)
+        time.sleep(RUNNING_BEFORE_SIGNAL_S)
+        signalled = time.time()
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=30)
+    except subprocess.TimeoutExpired:
+        stop_process(proc)
+        raise
+    finally:
+        if proc.poll() is None:
+            stop_process(proc)
+    stderr = "".join(lines) + err
+    assert proc.returncode == ExitCode.ERROR, stderr
+    name = signal.Signals(signum).name
+    assert "ABORTED" in stderr and f"{name} received" in stderr
+    assert "Traceback" not in stderr
+
+    path = only(sorted(tmp_path.glob("*.mcap")))
+    with Recording.open(path) as rec:
+        assert not rec.truncated and not rec.warnings, rec.warnings
+        disables = [c for c in control_frames(rec) if c.request == ControlRequest.DISABLE]
+        assert len(disables) == 1
+        delay = disables[0].log_time_s - signalled
+        print(f"\n{name}: signal to disable frame {delay * 1e3:.1f} ms")
+        assert 0 < delay < DISABLE_DELAY_TARGET_S, delay
+        assert CommandResult.APPLIED in acks_of(rec, disables[0].sequence)
+        aborts = rec.events("abort")
+        assert len(aborts) == 1 and name in aborts[0].fields["reason"]
+        ends = rec.events("run_end")
+        assert len(ends) == 1 and ends[0].fields["aborted"] is True
+        assert len(rec.signals("TelemetryForce")) > 1000  # data up to the abort is kept
+
+    report = json.loads(only(sorted(tmp_path.glob("*.json"))).read_text())
+    assert report["outcome"] == "ERROR"
+    assert "aborted" in report["reason"] and name in report["reason"]
+    for procedure in report["procedures"]:
+        for m in procedure["measurements"]:
+            assert m["outcome"] == "ERROR" and name in m["reason"]

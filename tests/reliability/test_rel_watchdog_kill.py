@@ -1,0 +1,141 @@
+"""SIGKILL of the bench: the drive's watchdog ramps the force to zero; the log recovers.
+
+Three processes over 127.0.0.1:
+
+* ``virtual-hw serve --socketcand 127.0.0.1:0 --clock realtime --model ideal`` (the drive);
+* ``bench run`` on that bus (realtime), killed with SIGKILL while the force is at 800 N;
+* an observer in this process: a second socketcand client that only listens, so it
+  sees the drive's telemetry and the bench's heartbeats (the server forwards every
+  client's frames to the others).
+
+The time from the last heartbeat to zero force is measured on the drive's clock: the
+observer's frames carry the server's wall-clock timestamps; the offset between the
+drive time of the force samples and their timestamps maps the last heartbeat onto
+drive time. The ideal drive model is used so "zero" is exact (|F| < 1 N): the timing
+is the firmware supervisor's (watchdog 250 ms, then the force ramp), not the physics.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import can
+import numpy as np
+from click.testing import CliRunner
+from rel_support import CODEC, bench_run, only, serve_socketcand, stop_process, wait_for_line
+
+from bench.cli import cli
+from bench.exit_codes import ExitCode
+from bench.recording.reader import Recording
+from drivers.protocol import DriveState, FaultBit
+
+WATCHDOG_S = 0.250  # virtual_hw.supervisor_records.SupervisorConfig.watchdog_timeout_us
+FORCE_RAMP_S = 0.200  # SupervisorConfig.force_ramp_time_s: full force to zero
+ZERO_FORCE_N = 1.0
+HEARTBEAT = CODEC.frame_id("Heartbeat")
+FORCE = CODEC.frame_id("TelemetryForce")
+STATUS = CODEC.frame_id("DriveStatus")
+
+
+class Observer:
+    """A listening socketcand client; keeps every frame in a thread of its own."""
+
+    def __init__(self, bus: can.BusABC) -> None:
+        self.bus = bus
+        self.frames: list[can.Message] = []
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="observer", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            msg = self.bus.recv(0.05)
+            if msg is not None:
+                self.frames.append(msg)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(2.0)
+
+    def decoded(self, frame_id: int) -> list[tuple[float, dict[str, float]]]:
+        out = []
+        for m in list(self.frames):
+            if m.arbitration_id == frame_id and CODEC.check(frame_id, m.data).usable:
+                out.append((m.timestamp, CODEC.decode(frame_id, m.data)))
+        return out
+
+    def recent_force_peak(self, window_s: float = 0.1) -> float:
+        forces = self.decoded(FORCE)[-int(window_s * 1000):]
+        return max((abs(s["Force"]) for _, s in forces), default=0.0)
+
+
+def test_sigkill_of_the_bench_trips_the_watchdog_and_the_log_recovers(tmp_path: Path) -> None:
+    with serve_socketcand("--clock", "realtime", "--model", "ideal") as served:
+        observer = Observer(served.bus())
+        try:
+            proc = bench_run(tmp_path, "--interface", "socketcand", "--channel", "vcan0",
+                             "--bus-kwarg", "host=127.0.0.1",
+                             "--bus-kwarg", f"port={served.port}",
+                             "--clock", "realtime", "--procedure", "phase_step")
+            lines: list[str] = []
+            try:
+                wait_for_line(proc, "procedure 1/1 phase_step", 60.0, lines)
+                deadline = time.monotonic() + 10.0
+                while observer.recent_force_peak() < 700.0:  # force at its 800 N level
+                    assert time.monotonic() < deadline, "the drive never reached 800 N"
+                    time.sleep(0.05)
+                proc.send_signal(signal.SIGKILL)
+                proc.wait(10)
+            finally:
+                if proc.poll() is None:
+                    stop_process(proc)
+                for stream in (proc.stdout, proc.stderr):
+                    if stream is not None:
+                        stream.close()
+            assert proc.returncode == -signal.SIGKILL
+            time.sleep(WATCHDOG_S + FORCE_RAMP_S + 0.5)  # the drive reacts on its own
+        finally:
+            observer.stop()
+            observer.bus.shutdown()
+
+    # -- the drive side: last heartbeat -> zero force, on the drive's clock -------------
+    beats = [m.timestamp for m in observer.frames if m.arbitration_id == HEARTBEAT]
+    forces = observer.decoded(FORCE)
+    wall = np.array([ts for ts, _ in forces])
+    drive_s = np.array([s["DriveTime"] for _, s in forces]) / 1e6
+    force = np.array([s["Force"] for _, s in forces])
+    offset = float(np.median(wall - drive_s))  # wall time = drive time + offset (+ jitter)
+    last_beat_drive_s = beats[-1] - offset
+    loud = np.flatnonzero(np.abs(force) >= ZERO_FORCE_N)
+    assert loud.size and loud[-1] + 1 < force.size, "force never went to zero"
+    zero_drive_s = float(drive_s[loud[-1] + 1])
+    to_zero = zero_drive_s - last_beat_drive_s
+    print(f"\nlast heartbeat to zero force: {to_zero * 1e3:.0f} ms "
+          f"(watchdog {WATCHDOG_S * 1e3:.0f} ms + force ramp)")
+    assert WATCHDOG_S - 0.02 <= to_zero <= WATCHDOG_S + FORCE_RAMP_S + 0.05, to_zero
+    status = observer.decoded(STATUS)
+    assert status[-1][1]["State"] == DriveState.FAULT
+    assert int(status[-1][1]["FaultBits"]) & FaultBit.WATCHDOG
+
+    # -- the bench side: the partial recording, then bench recover ---------------------
+    broken = only(sorted(tmp_path.glob("*.mcap")))
+    with Recording.open(broken) as rec:
+        assert rec.truncated
+        assert any("truncat" in w or "complete chunk" in w for w in rec.warnings), rec.warnings
+        partial = rec.signals("TelemetryForce").drive_time_us
+    kill_drive_s = float(drive_s[np.searchsorted(wall, beats[-1])])
+    assert partial.size > 500
+    assert np.all(np.diff(partial) == 1000), "complete up to its last chunk"
+    # chunks close at least every second (+ the writer's poll): at most ~1.1 s lost
+    assert kill_drive_s - partial[-1] / 1e6 <= 1.2
+    fixed = tmp_path / "fixed.mcap"
+    result = CliRunner().invoke(cli, ["recover", str(broken), "-o", str(fixed)])
+    assert result.exit_code == ExitCode.PASS, result.output
+    with Recording.open(fixed) as rec:
+        assert not rec.truncated
+        assert np.array_equal(rec.signals("TelemetryForce").drive_time_us, partial)
+        assert rec.events("procedure_start")
