@@ -42,7 +42,33 @@ def usage_errors() -> tuple[type[BaseException], ...]:
             ParameterError)
 
 
-class LazyGroup(click.Group):
+class ErrorReportingGroup(click.Group):
+    """A click group that turns the project's errors into one line and an exit code.
+
+    Bad input (:func:`usage_errors`) exits with USAGE, other project errors with
+    ERROR; ``OSError`` exits with ``os_error_code``. ``--debug`` re-raises instead.
+    """
+
+    os_error_code = ExitCode.USAGE  # for bench: mostly files named on the command line
+
+    def invoke(self, ctx: click.Context) -> Any:
+        debug = bool(ctx.params.get("debug"))
+        try:
+            return super().invoke(ctx)
+        except project_errors() as exc:
+            if debug:
+                raise
+            code = ExitCode.USAGE if isinstance(exc, usage_errors()) else ExitCode.ERROR
+            click.echo(f"error: {exc}", err=True)
+            ctx.exit(int(code))
+        except OSError as exc:
+            if debug:
+                raise
+            click.echo(f"error: {exc}", err=True)
+            ctx.exit(int(self.os_error_code))
+
+
+class LazyGroup(ErrorReportingGroup):
     """A click group whose sub-commands are the modules of :mod:`bench.commands`."""
 
     def list_commands(self, ctx: click.Context) -> list[str]:
@@ -61,22 +87,6 @@ class LazyGroup(click.Group):
             raise
         command = getattr(module, "command", None)
         return command if isinstance(command, click.Command) else None
-
-    def invoke(self, ctx: click.Context) -> Any:
-        debug = bool(ctx.params.get("debug"))
-        try:
-            return super().invoke(ctx)
-        except project_errors() as exc:
-            if debug:
-                raise
-            code = ExitCode.USAGE if isinstance(exc, usage_errors()) else ExitCode.ERROR
-            click.echo(f"error: {exc}", err=True)
-            ctx.exit(int(code))
-        except OSError as exc:  # files that cannot be opened, and the like
-            if debug:
-                raise
-            click.echo(f"error: {exc}", err=True)
-            ctx.exit(int(ExitCode.USAGE))
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})

@@ -39,7 +39,6 @@ from typing import Any
 import pytest
 
 HIL_MARKER = "hil: needs real actuator hardware on a CAN bus (skipped unless a bus is configured)"
-START_TIME_US = 20_000  # one DriveStatus period: drive time is known after it
 
 
 @dataclass(frozen=True)
@@ -169,6 +168,7 @@ def bench_bus(bench_config: BenchConfig, _bench_shared_bus: Any) -> Iterator[Any
 @pytest.fixture()
 def drive_client(bench_config: BenchConfig, bench_bus: Any) -> Iterator[Any]:
     """A started DriveClient on ``bench_bus`` with the strategy selected; disabled after."""
+    from bench.campaign_run import wait_for_drive
     from drivers.client import DriveClient
     from drivers.errors import DriverError
     from drivers.limits import CommandLimits
@@ -179,7 +179,7 @@ def drive_client(bench_config: BenchConfig, bench_bus: Any) -> Iterator[Any]:
                          limits=limits)
     client.start()
     try:
-        client.advance_until(client.drive_time_us + START_TIME_US)
+        wait_for_drive(client)
         client.select_strategy(Strategy.from_label(bench_config.strategy))
         yield client
     finally:

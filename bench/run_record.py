@@ -246,11 +246,17 @@ class RunRecord:
         return tuple((p.name, m) for p in self.procedures for m in p.measurements)
 
     def counts(self) -> dict[Outcome, int]:
-        """How many measurements ended in each outcome."""
+        """How many counting measurements ended in each outcome (informational ones apart)."""
         totals = dict.fromkeys(Outcome, 0)
         for _, m in self.measurements:
-            totals[m.outcome] += 1
+            if not m.informational or m.outcome is Outcome.ERROR:
+                totals[m.outcome] += 1
         return totals
+
+    def informational_count(self) -> int:
+        """How many informational measurements were reported (errors among them counted above)."""
+        return sum(1 for _, m in self.measurements
+                   if m.informational and m.outcome is not Outcome.ERROR)
 
     # ---- JSON -----------------------------------------------------------------------------
 

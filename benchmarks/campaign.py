@@ -38,6 +38,7 @@ class Timing:
     drive_phase_s: float
     drive_time_s: float
     outcome: str
+    problems: tuple[str, ...] = ()
 
 
 def timed_campaign(clock: str, procedures: tuple[str, ...], strategy: Strategy,
@@ -53,7 +54,11 @@ def timed_campaign(clock: str, procedures: tuple[str, ...], strategy: Strategy,
         span_s = ((rec.end_ns or 0) - (rec.start_ns or 0)) / 1e9
     record = run.record
     drive_s = ((record.end_drive_us or 0) - (record.start_drive_us or 0)) / 1e6
-    return Timing(clock, wall, span_s, drive_s, record.outcome.value)
+    problems = tuple(f"{p}.{m.name}: {m.outcome.value} {m.reason}" for p, m in record.measurements
+                     if m.outcome.value not in ("PASS",) and not m.informational)
+    if run.error:
+        problems = (f"run stopped early: {run.error}", *problems)
+    return Timing(clock, wall, span_s, drive_s, record.outcome.value, problems)
 
 
 def main() -> None:
@@ -78,9 +83,13 @@ def main() -> None:
               f"  {t.outcome}")
     phase_ratio = real.drive_phase_s / lock.drive_phase_s if lock.drive_phase_s else float("inf")
     wall_ratio = real.wall_s / lock.wall_s if lock.wall_s else float("inf")
+    verdict = "met" if phase_ratio >= TARGET_SPEED_UP else "NOT met"
     print(f"speed-up lockstep vs realtime: drive phase {phase_ratio:.1f}x, "
           f"whole run (incl. scoring) {wall_ratio:.1f}x "
-          f"(target >= {TARGET_SPEED_UP:g}x: {'met' if phase_ratio >= TARGET_SPEED_UP else 'NOT met'})")
+          f"(target >= {TARGET_SPEED_UP:g}x: {verdict})")
+    for t in (lock, real):
+        for problem in t.problems:
+            print(f"  {t.clock}: {problem}")
     if lock.outcome != real.outcome:
         print(f"WARNING: verdicts differ: lockstep {lock.outcome}, realtime {real.outcome}")
 

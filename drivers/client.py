@@ -142,6 +142,7 @@ class DriveClient:
         self._identity_pages: dict[int, Mapping[str, float]] = {}
         self._bus_error: Exception | None = None
         self._last_progress_wall = 0.0
+        self.error_frames = 0  # error frames reported by the interface (not data, not fatal)
         self._handlers: dict[str, Callable[[Mapping[str, float]], None]] = {
             "TelemetryForce": self._on_force, "TelemetryPosition": self._on_position,
             "TelemetrySpeed": self._on_speed, "TelemetryCurrent": self._on_current,
@@ -258,6 +259,8 @@ class DriveClient:
     def _on_bus_message(self, msg: can.Message) -> None:
         self._dispatch(msg)
         if msg.is_error_frame or msg.is_remote_frame:
+            if msg.is_error_frame:
+                self.error_frames += 1  # counted, recorded by the listeners, never fatal
             return
         try:
             frame = self._receiver.receive(msg)

@@ -12,7 +12,6 @@ records every command it sends (command_sent) and its acknowledgement
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from types import TracebackType
 from typing import Any
@@ -184,10 +183,3 @@ def _state_name(code: int) -> str:
     except ValueError:
         return f"state {code}"
 
-
-def wrap_deg(angle_deg: float) -> float:
-    """Angle folded into (-180, 180]."""
-    wrapped = math.fmod(angle_deg + 180.0, 360.0)
-    if wrapped <= 0.0:
-        wrapped += 360.0
-    return wrapped - 180.0

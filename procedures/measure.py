@@ -1,13 +1,17 @@
 """The scorers of the Table 4 procedures: recorded window + spec -> ProcedureResult.
 
-A measurement is computed by the estimator its spec entry names
-(:mod:`procedures.spec_rules`), over a span given relative to an *anchor*
-drive time chosen by the procedure: the acknowledged applied time of the step
-(step procedures) or the start of the observation (steady procedures). Before
-an estimator runs, the data of its span is checked (telemetry gaps, frames that
-failed E2E, a drive fault); a problem makes the measurement ERROR with the reason.
-Each measurement is judged with the larger of the estimate's own uncertainty and
-the uncertainty the spec declares for the bench.
+A measurement is computed by the estimator its spec entry names (a
+:class:`procedures.spec_records.MeasurementSpec`: the one record of a limit and how
+it is measured), over a span given relative to an *anchor* drive time chosen by the
+procedure: the acknowledged applied time of the step (step procedures) or the start
+of the observation (steady procedures). Before an estimator runs, the data of its
+span is checked (telemetry gaps, frames that failed E2E, a drive fault); a problem
+makes the measurement ERROR with the reason. Each measurement is judged with the
+larger of the estimate's own uncertainty and the uncertainty the spec declares for
+the bench (:meth:`MeasurementSpec.result`).
+
+Errors are signed (measured - commanded) and judged as signed values against the
+spec's two-sided limits, so a report shows the direction of an error.
 
 Estimators (spec key ``estimator``):
 
@@ -21,15 +25,16 @@ Estimators (spec key ``estimator``):
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
+from procedures.errors import SpecError
 from procedures.procedure import Procedure
-from procedures.results import MeasurementResult, ProcedureResult
+from procedures.results import Limit, MeasurementResult, ProcedureResult
 from procedures.signal_analysis import (
     Estimate,
+    Metric,
     WindowFits,
     max_amplitude,
     peak_abs,
@@ -37,55 +42,53 @@ from procedures.signal_analysis import (
     sliding_sine_fit,
     steady_state,
 )
-from procedures.spec_rules import MeasurementRule, has_rule, rule_for
+from procedures.spec_records import MeasurementSpec, Spec
 from procedures.window import US_PER_S, FloatArray, ForceCommandRecord, IntArray, ProcedureWindow
 
-STEP_PURPOSE = "step"
+STEP_PURPOSE = "step"  # the purpose recorded with a step procedure's step command
+SPAN_SLACK_US = 1_000  # a span may overrun the observation by one telemetry period
 
 
 def _us(seconds: float) -> int:
     return round(seconds * US_PER_S)
 
 
+def require_spec(spec: Any) -> Spec:
+    """``spec`` if it is a loaded spec, else a SpecError saying what is expected."""
+    if not isinstance(spec, Spec):
+        raise SpecError("expected a spec to score against (procedures.spec.load_spec()), "
+                        f"but got {type(spec).__name__}")
+    return spec
+
+
 class Judge:
     """Builds the measurement results of one procedure window."""
 
-    def __init__(self, procedure: Procedure, window: ProcedureWindow, spec: Any) -> None:
+    def __init__(self, procedure: Procedure, window: ProcedureWindow, spec: Spec) -> None:
         self.procedure = procedure
         self.window = window
-        self.spec = spec
+        self.spec = require_spec(spec)
+        self.procedure_spec = self.spec.procedure(procedure.name)
         self.results: list[MeasurementResult] = []
 
     def names(self) -> tuple[str, ...]:
         """Declared measurements the spec defines (optional ones it lacks are skipped)."""
         return tuple(m.name for m in self.procedure.measurements
-                     if not m.optional or has_rule(self.spec, self.procedure.name, m.name))
+                     if not m.optional or self.procedure_spec.has_measurement(m.name))
 
-    def rule(self, name: str) -> MeasurementRule:
-        return rule_for(self.spec, self.procedure.name, name)
+    def rule(self, name: str) -> MeasurementSpec:
+        return self.procedure_spec.measurement(name)
 
     def error(self, name: str, reason: str) -> None:
         self.results.append(MeasurementResult.error(self.procedure.name, name,
                                                     self.rule(name).limit, reason))
 
     def judge(self, name: str, est: Estimate, extra: dict[str, float] | None = None) -> None:
-        rule = self.rule(name)
-        if not est.ok or est.value is None:
-            self.error(name, est.reason or "no value could be measured")
-            return
-        u = max(est.uncertainty, rule.uncertainty) if math.isfinite(est.uncertainty) \
-            else est.uncertainty
         details = {k: float(v) for k, v in est.details.items()}
         details.update(extra or {})
         details["estimate_uncertainty"] = float(est.uncertainty)
-        result = MeasurementResult.judged(self.procedure.name, name, est.value, rule.limit, u,
-                                          details)
-        if est.reason:  # keep the estimator's note (e.g. "did not settle")
-            reason = f"{result.reason}; {est.reason}" if result.reason else est.reason
-            result = MeasurementResult(result.procedure, result.name, result.value,
-                                       result.unit, result.limit, result.uncertainty,
-                                       result.outcome, reason, result.details)
-        self.results.append(result)
+        self.results.append(self.rule(name).result(est.value, est.uncertainty, ok=est.ok,
+                                                   reason=est.reason, details=details))
 
     def error_all(self, reason: str) -> ProcedureResult:
         for name in self.names():
@@ -99,130 +102,124 @@ class Judge:
                                self.window.end_us, reason)
 
 
-def _fits(window: ProcedureWindow, rule: MeasurementRule, start_us: int, end_us: int
-          ) -> WindowFits:
-    four = rule.metric == "frequency" if rule.four_parameter is None else rule.four_parameter
+def _metric(m: MeasurementSpec) -> Metric:
+    if m.metric not in ("amplitude", "frequency", "offset", "phase"):
+        raise SpecError(f"spec.{m.key}: expected a metric for estimator {m.estimator}, "
+                        f"but got {m.metric!r}")
+    return m.metric  # type: ignore[return-value]
+
+
+def _fits(judge: Judge, m: MeasurementSpec, start_us: int, end_us: int) -> WindowFits:
+    window = judge.window
+    assert m.window_s is not None and m.hop_s is not None  # checked on load
     return sliding_sine_fit(
-        window.force_time_us, window.force_n, window_s=rule.window_s, hop_s=rule.hop_s,
+        window.force_time_us, window.force_n, window_s=m.window_s, hop_s=m.hop_s,
         start_us=start_us, end_us=end_us, reference=window.reference.phase_rad,
         # the commanded frequency at each window centre (not the reference's mean slope,
         # which a phase step at the window's edge would bend)
         frequency_hz=window.reference.frequency_hz,
-        harmonics=rule.harmonics, four_parameter=four, min_fill=rule.min_fill,
-        max_gap_us=_us(rule.max_gap_s),
+        harmonics=m.harmonics, four_parameter=m.four_parameter,
+        min_fill=judge.spec.analysis.min_fill, max_gap_us=_us(judge.spec.analysis.max_gap_s),
     )
 
 
 def _signal(window: ProcedureWindow, name: str) -> tuple[IntArray, FloatArray]:
-    signal = name.split(".")[-1]
     table = {
-        "Force": (window.force_time_us, window.force_n),
-        "Position1": (window.position_time_us, window.position1_deg),
-        "Position2": (window.position_time_us, window.position2_deg),
-        "Speed1": (window.speed_time_us, window.speed1_rpm),
-        "Speed2": (window.speed_time_us, window.speed2_rpm),
+        "TelemetryForce.Force": (window.force_time_us, window.force_n),
+        "TelemetryPosition.Position1": (window.position_time_us, window.position1_deg),
+        "TelemetryPosition.Position2": (window.position_time_us, window.position2_deg),
+        "TelemetrySpeed.Speed1": (window.speed_time_us, window.speed1_rpm),
+        "TelemetrySpeed.Speed2": (window.speed_time_us, window.speed2_rpm),
     }
-    if signal not in table:
-        raise ValueError(f"expected a signal of {', '.join(table)}, but got {name!r}")
-    return table[signal]
+    if name not in table:
+        raise SpecError(f"expected a signal of {', '.join(table)}, but got {name!r}")
+    return table[name]
 
 
-def _target(rule: MeasurementRule, command: ForceCommandRecord | None) -> float:
-    if rule.metric == "phase" or command is None:
+def _uses_speed(m: MeasurementSpec) -> bool:
+    return any(s is not None and s.startswith("TelemetrySpeed.") for s in (m.signal, m.minus))
+
+
+def _target(m: MeasurementSpec, command: ForceCommandRecord | None) -> float:
+    if m.metric == "phase" or command is None:
         return 0.0  # phase is measured relative to the reference timeline
-    return command.frequency_hz if rule.metric == "frequency" else command.amplitude_n
-
-
-SPAN_SLACK_US = 1_000  # a span may overrun the observation by one telemetry period
+    return command.frequency_hz if m.metric == "frequency" else command.amplitude_n
 
 
 def measure(judge: Judge, name: str, *, anchor_us: int, command: ForceCommandRecord | None,
-            default_span_s: tuple[float, float],
             end_limit_us: int | None = None) -> Estimate | None:
     """Compute measurement ``name`` from ``anchor_us``; returns the estimate (None: ERROR).
 
     The spec's span must fit in the observation, which ends at ``end_limit_us`` (default:
-    the end of the window): a shorter observation is an ERROR, not a shorter span.
+    the end of the window): a shorter observation is an ERROR, not a shorter span (the
+    spec's load checks that the procedure's own observe_s covers every span).
     """
     window = judge.window
-    rule = judge.rule(name)
-    span = rule.span_s or default_span_s
+    m = judge.rule(name)
     if end_limit_us is None:
         end_limit_us = window.end_us if window.end_us is not None else anchor_us
-    start = anchor_us + _us(span[0])
-    end = anchor_us + _us(span[1])
+    start = anchor_us + _us(m.span_s[0])
+    end = anchor_us + _us(m.span_s[1])
     if end > end_limit_us + SPAN_SLACK_US:
-        judge.error(name, f"expected an observation covering {span[0]:g}..{span[1]:g} s after "
-                          f"the anchor (the spec's span), but the recording covers "
+        judge.error(name, f"expected an observation covering {m.span_s[0]:g}..{m.span_s[1]:g} "
+                          f"s after the anchor (the spec's span), but the recording covers "
                           f"{max(0, end_limit_us - anchor_us) / US_PER_S:.3f} s")
         return None
     end = min(end, end_limit_us)
-    half = _us(rule.window_s) // 2
-    data_start = start
-    speed = rule.estimator == "peak_abs" and PEAK_SIGNALS.get(name, ("",))[0].startswith("Speed")
-    problems = window.problems(data_start, end, speed=speed)
+    problems = window.problems(start, end, speed=_uses_speed(m))
     if problems:
         judge.error(name, "; ".join(problems))
         return None
-    est = _estimate(window, rule, name, start, end, half, command)
+    est = _estimate(judge, m, anchor_us, start, end, command)
     judge.judge(name, est)
     return est
 
 
-def _estimate(window: ProcedureWindow, rule: MeasurementRule, name: str, start: int, end: int,
-              half: int, command: ForceCommandRecord | None) -> Estimate:
-    metric: Any = rule.metric
-    if rule.estimator == "sine_fit_settling_time":
+def _estimate(judge: Judge, m: MeasurementSpec, anchor_us: int, start: int, end: int,
+              command: ForceCommandRecord | None) -> Estimate:
+    if m.estimator == "peak_abs":
+        return _peak(judge, m, start, end)
+    metric = _metric(m)
+    fits = _fits(judge, m, start, end)
+    if m.estimator == "sine_fit_settling_time":
         # Windows start at the applied time: a window holding samples from before the step
         # measures a mix of two set-points (and its fit may not converge on a jump), so the
         # first usable metric is at start + W/2. A response faster than W/2 reads as W/2.
-        fits = _fits(window, rule, start, end)
-        final = rule.final_span_s
-        center = None if rule.band_center == "final_value" else _target(rule, command)
+        assert m.band is not None and m.window_s is not None  # checked on load
+        center = None if m.band.center == "final_value" else _target(m, command)
+        final = m.final_span_s
         return settling_time(
-            fits, metric, applied_us=start, end_us=end - half,
-            band_half_width=rule.band_half_width, band_center=center,
-            final_start_us=None if final is None else start + _us(final[0]) - _us(
-                rule.span_s[0] if rule.span_s else 0.0))
-    if rule.estimator == "sine_fit_steady_error":
-        fits = _fits(window, rule, start, end)
+            fits, metric, applied_us=start, end_us=end - _us(m.window_s) // 2,
+            band_half_width=m.band.half_width, band_center=center,
+            final_start_us=None if final is None else anchor_us + _us(final[0]),
+            lag_correction=m.lag_correction)
+    if m.estimator == "sine_fit_steady_error":
         return steady_state(fits, metric, start_us=start, end_us=end,
-                            target=_target(rule, command),
-                            relative=rule.relative and rule.metric != "phase")
-    if rule.estimator == "sine_fit_amplitude_max":
-        return max_amplitude(_fits(window, rule, start, end), start_us=start, end_us=end)
-    if rule.estimator == "peak_abs":
-        return _peak(window, rule, name, start, end)
-    return Estimate.failed(f"the spec names estimator {rule.estimator!r}, which the scorer "
-                           f"does not know (sine_fit_settling_time, sine_fit_steady_error, "
-                           f"sine_fit_amplitude_max, peak_abs)")
+                            target=_target(m, command),
+                            relative=m.relative and metric != "phase")
+    if m.estimator == "sine_fit_amplitude_max":
+        return max_amplitude(fits, start_us=start, end_us=end)
+    return Estimate.failed(f"the spec names estimator {m.estimator!r}, which the scorer "
+                           f"does not know")
 
 
-PEAK_SIGNALS = {  # measurement -> (signal, minus) when the rule does not say
-    "speed_difference": ("Speed1", "Speed2"),
-    "position_difference_error": ("Position1", "Position2"),
-    "force_peak": ("Force", None),
-}
-
-
-def _peak(window: ProcedureWindow, rule: MeasurementRule, name: str, start: int,
-          end: int) -> Estimate:
-    first, second = PEAK_SIGNALS.get(name, ("Force", None))
-    t, x = _signal(window, first)
+def _peak(judge: Judge, m: MeasurementSpec, start: int, end: int) -> Estimate:
+    window = judge.window
+    t, x = _signal(window, m.signal)
     minus = None
-    if second is not None:
-        t2, x2 = _signal(window, second)
+    if m.minus is not None:
+        t2, x2 = _signal(window, m.minus)
         if t2.shape != t.shape or not np.array_equal(t, t2):
-            return Estimate.failed(f"{first} and {second} samples are not aligned")
+            return Estimate.failed(f"{m.signal} and {m.minus} samples are not aligned")
         minus = x2
-    target = rule.target
-    if rule.remove_mean:
+    target = m.target
+    if m.remove_mean:
         inside = (t >= start) & (t < end)
         target = float(np.mean(x[inside])) if np.any(inside) else 0.0
-    gap = window.quality.max_speed_gap_us if "Speed" in first else _us(rule.max_gap_s)
+    gap = (window.quality.max_speed_gap_us if _uses_speed(m)
+           else _us(judge.spec.analysis.max_gap_s))
     return peak_abs(t, x, start_us=start, end_us=end, minus=minus, target=target,
-                    period=rule.period, resolution=rule.resolution, scale=rule.scale,
-                    max_gap_us=gap)
+                    period=m.period, resolution=m.resolution, scale=m.scale, max_gap_us=gap)
 
 
 def acknowledged(cmd: ForceCommandRecord | None, what: str) -> str:
@@ -240,8 +237,7 @@ def last(commands: tuple[ForceCommandRecord, ...]) -> ForceCommandRecord | None:
     return commands[-1] if commands else None
 
 
-def score_step(procedure: Procedure, window: ProcedureWindow, spec: Any, *,
-               observe_us: int) -> ProcedureResult:
+def score_step(procedure: Procedure, window: ProcedureWindow, spec: Spec) -> ProcedureResult:
     """Every measurement of a step procedure, anchored at the step's applied time."""
     judge = Judge(procedure, window, spec)
     step = last(window.commands_for(STEP_PURPOSE))
@@ -249,12 +245,11 @@ def score_step(procedure: Procedure, window: ProcedureWindow, spec: Any, *,
     if problem or step is None or step.applied_us is None:
         return judge.error_all(problem)
     for name in judge.names():
-        measure(judge, name, anchor_us=step.applied_us, command=step,
-                default_span_s=(0.0, observe_us / US_PER_S))
+        measure(judge, name, anchor_us=step.applied_us, command=step)
     return judge.finish()
 
 
-def score_steady(procedure: Procedure, window: ProcedureWindow, spec: Any, *,
+def score_steady(procedure: Procedure, window: ProcedureWindow, spec: Spec, *,
                  observe_us: int) -> ProcedureResult:
     """Every measurement of a steady procedure, anchored at the start of the observation
     (the last ``observe_us`` of the window)."""
@@ -266,20 +261,34 @@ def score_steady(procedure: Procedure, window: ProcedureWindow, spec: Any, *,
     end = window.end_us if window.end_us is not None else window.start_us
     anchor = max(window.start_us, end - observe_us)
     for name in judge.names():
-        measure(judge, name, anchor_us=anchor, command=cmd,
-                default_span_s=(0.0, observe_us / US_PER_S))
+        measure(judge, name, anchor_us=anchor, command=cmd)
     return judge.finish()
 
 
-def score_band_points(procedure: Procedure, window: ProcedureWindow, spec: Any, *,
-                      points: tuple[tuple[float, str], ...], settle_us: int,
-                      observe_us: int) -> ProcedureResult:
-    """Each measurement at every band point (anchored after its settle); the worst counts."""
+def limit_margin(limit: Limit, value: float) -> float:
+    """Signed distance of ``value`` inside its limit, to the nearer bound (negative:
+    outside): the worst of several values has the least margin, whichever side it is on."""
+    margins = []
+    if limit.low is not None:
+        margins.append(value - limit.low)
+    if limit.high is not None:
+        margins.append(limit.high - value)
+    return min(margins)
+
+
+def score_band_points(procedure: Procedure, window: ProcedureWindow, spec: Spec, *,
+                      points: tuple[tuple[float, str], ...], settle_us: int) -> ProcedureResult:
+    """Each measurement at every band point (anchored after its settle).
+
+    The point reported is the one with the least margin to the limit (the signed value
+    is judged; the values at every point are in the details).
+    """
     judge = Judge(procedure, window, spec)
+    applied = sorted(c.applied_us for c in window.commands if c.applied_us is not None)
     for name in judge.names():
-        per_point: list[tuple[float, Estimate]] = []
+        limit = judge.rule(name).limit
+        per_point: list[tuple[float, float, Estimate]] = []
         failures: list[str] = []
-        applied = sorted(c.applied_us for c in window.commands if c.applied_us is not None)
         for frequency, purpose in points:
             label = f"{frequency:g} Hz"
             cmd = last(window.commands_for(purpose))
@@ -290,17 +299,16 @@ def score_band_points(procedure: Procedure, window: ProcedureWindow, spec: Any, 
             probe = Judge(procedure, window, spec)
             later = [t for t in applied if t > cmd.applied_us]  # the next point's command
             est = measure(probe, name, anchor_us=cmd.applied_us + settle_us, command=cmd,
-                          default_span_s=(0.0, observe_us / US_PER_S),
                           end_limit_us=later[0] if later else None)
-            if est is None or not est.ok:
+            if est is None or not est.ok or est.value is None:
                 failures.append(f"{label}: {probe.results[0].reason}")
             else:
-                per_point.append((frequency, est))
+                per_point.append((frequency, est.value, est))
         if failures:
             judge.error(name, "; ".join(failures))
             continue
-        worst_f, worst = max(per_point, key=lambda p: abs(p[1].value or 0.0))
-        extra = {f"at_{f:g}_hz": float(e.value or 0.0) for f, e in per_point}
+        worst_f, _, worst = min(per_point, key=lambda p: limit_margin(limit, p[1]))
+        extra = {f"at_{f:g}_hz": value for f, value, _ in per_point}
         extra["worst_frequency_hz"] = worst_f
         judge.judge(name, Estimate(True, worst.value, worst.uncertainty, worst.reason, {}),
                     extra=extra)
@@ -310,8 +318,11 @@ def score_band_points(procedure: Procedure, window: ProcedureWindow, spec: Any, 
 __all__ = [
     "Judge",
     "acknowledged",
+    "limit_margin",
     "measure",
+    "require_spec",
     "score_band_points",
     "score_steady",
     "score_step",
 ]
+

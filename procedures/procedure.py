@@ -10,8 +10,9 @@ A :class:`Procedure` knows two things and nothing about files:
   (the part of a recording between its procedure_start and procedure_end
   events, decoded) against the spec's limits.
 
-Stimulus parameters (levels, settle and observe durations) are frozen
-dataclasses owned by each procedure; acceptance limits live in the spec.
+Stimulus parameters (levels, settle and observe durations) are frozen records
+(:mod:`procedures.stimulus`) whose values come from the spec file, like the
+acceptance limits: a procedure is built from a spec (:mod:`procedures.registry`).
 """
 
 from __future__ import annotations
@@ -80,8 +81,10 @@ class Procedure(abc.ABC):
     parameters_type: ClassVar[type[Any]]
 
     def __init__(self, parameters: Any | None = None) -> None:
-        if parameters is None:
-            parameters = self.parameters_type()
+        if parameters is None:  # the packaged spec's stimulus (the one source of values)
+            from procedures.spec import packaged_spec
+
+            parameters = packaged_spec().procedure(self.name).stimulus
         if not isinstance(parameters, self.parameters_type):
             raise TypeError(
                 f"{self.name}: expected parameters of type {self.parameters_type.__name__}, "
@@ -94,20 +97,24 @@ class Procedure(abc.ABC):
         return _plain(dataclasses.asdict(self.parameters))
 
     @classmethod
-    def parameters_from(cls, fields: Mapping[str, Any] | None) -> Any:
+    def parameters_from(cls, fields: Mapping[str, Any] | None, spec: Any = None) -> Any:
         """Rebuild the stimulus parameters from a recorded procedure_start event.
 
-        Unknown keys are ignored and missing keys take their defaults, so a
-        recording made by an older or newer bench can still be scored.
+        The recorded values win (they are what was run); unknown keys are ignored and
+        missing ones are taken from ``spec``'s stimulus of this procedure (default: the
+        packaged spec), so a recording made by an older or newer bench can be scored.
         """
+        if spec is None or not spec.has_procedure(cls.name):
+            from procedures.spec import packaged_spec
+
+            spec = packaged_spec()
+        base = spec.procedure(cls.name).stimulus
         if not fields:
-            return cls.parameters_type()
-        known = {f.name: f for f in dataclasses.fields(cls.parameters_type)}
-        values: dict[str, Any] = {}
-        for key, value in fields.items():
-            if key in known:
-                values[key] = tuple(value) if isinstance(value, list) else value
-        return cls.parameters_type(**values)
+            return base
+        known = {f.name for f in dataclasses.fields(cls.parameters_type)}
+        values = {key: tuple(value) if isinstance(value, list) else value
+                  for key, value in fields.items() if key in known}
+        return dataclasses.replace(base, **values)
 
     def measurement_names(self) -> tuple[str, ...]:
         return tuple(m.name for m in self.measurements)

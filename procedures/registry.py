@@ -10,11 +10,16 @@ the minimum-force and synchronization procedures at dtheta = pi first (paper
 Fig. 11; both hold 0 N, so the second starts where the first ends), then the
 three steps in the paper's order (Fig. 12, 13, 14), then the sweep across the
 working band.
+
+Stimulus values come from a spec (the one source, :mod:`procedures.stimulus`):
+:func:`procedures_from_spec` builds the procedures a given spec defines;
+:func:`get_procedure` and :func:`all_procedures` default to the packaged spec.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 from procedures.errors import ProcedureError
 from procedures.procedure import (
@@ -23,6 +28,10 @@ from procedures.procedure import (
     ProcedureContext,
     Progress,
 )
+from procedures.stimulus import check_against_spec
+
+if TYPE_CHECKING:
+    from procedures.spec_records import Spec
 
 
 class UnknownProcedure(ProcedureError, KeyError):
@@ -62,14 +71,50 @@ def procedure_class(name: str) -> type[Procedure]:
         ) from None
 
 
-def get_procedure(name: str, parameters: Any | None = None) -> Procedure:
-    """An instance of the procedure ``name`` (default stimulus parameters if None)."""
-    return procedure_class(name)(parameters)
+def _spec_or_packaged(spec: Spec | None) -> Spec:
+    if spec is None:
+        from procedures.spec import packaged_spec
+
+        return packaged_spec()
+    return spec
 
 
-def all_procedures() -> tuple[Procedure, ...]:
-    """One instance of every procedure with default parameters, in campaign order."""
-    return tuple(cls() for cls in _catalog().values())
+def get_procedure(name: str, parameters: Any | None = None, *,
+                  spec: Spec | None = None) -> Procedure:
+    """The procedure ``name`` with the stimulus of ``spec`` (default: the packaged spec).
+
+    ``parameters`` (a stimulus record of the procedure's type) replaces the spec's; it is
+    checked against the spec like the spec's own (working band, observation covering
+    the scored spans), so a run cannot be recorded that could only score ERROR.
+    """
+    cls = procedure_class(name)
+    source = _spec_or_packaged(spec)
+    proc_spec = source.procedure(name)
+    if parameters is None:
+        return cls(proc_spec.stimulus)
+    procedure = cls(parameters)  # type check first: a wrong record is a TypeError
+    check_against_spec(procedure.parameters, proc_spec, source.band_hz)
+    return procedure
+
+
+def procedures_from_spec(spec: Spec, names: Sequence[str] = ()) -> tuple[Procedure, ...]:
+    """Procedures with the stimulus ``spec`` defines.
+
+    No ``names``: every registered procedure the spec defines, in campaign order.
+    With ``names``: those procedures, in the order given (an unregistered name raises
+    :class:`UnknownProcedure` listing the valid names; a registered one the spec does
+    not define raises :class:`procedures.errors.SpecError`).
+    """
+    if not names:
+        return tuple(cls(spec.procedure(n).stimulus) for n, cls in _catalog().items()
+                     if spec.has_procedure(n))
+    classes = [procedure_class(n) for n in names]  # all names checked before any is built
+    return tuple(cls(spec.procedure(cls.name).stimulus) for cls in classes)
+
+
+def all_procedures(spec: Spec | None = None) -> tuple[Procedure, ...]:
+    """Every procedure ``spec`` (default: the packaged spec) defines, in campaign order."""
+    return procedures_from_spec(_spec_or_packaged(spec))
 
 
 __all__ = [
@@ -82,4 +127,5 @@ __all__ = [
     "get_procedure",
     "procedure_class",
     "procedure_names",
+    "procedures_from_spec",
 ]

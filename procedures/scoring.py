@@ -32,10 +32,11 @@ import numpy.typing as npt
 from drivers.drive_time import extend_u32
 from drivers.protocol import CommandKind
 from procedures.errors import ProcedureError
+from procedures.measure import require_spec
 from procedures.procedure import Procedure
 from procedures.registry import UnknownProcedure, procedure_class
-from procedures.results import MeasurementResult, ProcedureResult, ScoredRun
-from procedures.spec_rules import limit_for
+from procedures.results import Limit, MeasurementResult, ProcedureResult, ScoredRun
+from procedures.spec_records import Spec
 from procedures.window import (
     US_PER_S,
     DataQuality,
@@ -257,9 +258,16 @@ def _bad_frame_times(recording: Any, force: _Series) -> IntArray:
     return np.sort(ref_drive[order][np.clip(pos, 0, None)])
 
 
-def _incomplete(proc: Procedure, spec: Any, reason: str) -> tuple[MeasurementResult, ...]:
-    return tuple(MeasurementResult.error(proc.name, m.name, limit_for(spec, proc.name, m.name),
-                                         reason) for m in proc.measurements)
+def _limit(spec: Spec, procedure: str, name: str, unit: str) -> Limit:
+    if spec.has_procedure(procedure) and spec.procedure(procedure).has_measurement(name):
+        return spec.measurement(procedure, name).limit
+    return Limit(high=math.inf, unit=unit, informational=True)
+
+
+def _incomplete(proc: Procedure, spec: Spec, reason: str) -> tuple[MeasurementResult, ...]:
+    return tuple(MeasurementResult.error(proc.name, m.name, _limit(spec, proc.name, m.name,
+                                                                    m.unit), reason)
+                 for m in proc.measurements)
 
 
 def _run_reason(events: Sequence[Any], recording: Any) -> str:
@@ -275,10 +283,12 @@ def _run_reason(events: Sequence[Any], recording: Any) -> str:
     return ""
 
 
-def score_procedures(data: RecordingData, spec: Any) -> tuple[ProcedureResult, ...]:
+def score_procedures(data: RecordingData, spec: Spec) -> tuple[ProcedureResult, ...]:
     """Score every procedure window of the decoded recording."""
     results: list[ProcedureResult] = []
     events = data.events
+    # the force-gap threshold is the spec's (analysis.max_gap_s), like the fits'
+    quality = DataQuality(max_force_gap_us=round(spec.analysis.max_gap_s * US_PER_S))
     for i, start in enumerate(events):
         if start.kind != "procedure_start":
             continue
@@ -296,7 +306,17 @@ def score_procedures(data: RecordingData, spec: Any) -> tuple[ProcedureResult, .
         except UnknownProcedure as exc:
             results.append(ProcedureResult(name, (), start_us, None, str(exc)))
             continue
-        proc = cls(cls.parameters_from(start.fields.get("parameters")))
+        try:
+            proc = cls(cls.parameters_from(start.fields.get("parameters"), spec))
+        except ProcedureError as exc:  # SpecError: a recorded parameter is not valid
+            results.append(ProcedureResult(name, (), start_us, None,
+                                           f"recorded parameters: {exc}"))
+            continue
+        if not spec.has_procedure(name):
+            why = f"the spec {spec.name!r} does not define procedure {name!r}"
+            results.append(ProcedureResult(name, _incomplete(proc, spec, why), start_us, None,
+                                           why))
+            continue
         end_us = None if end is None or end.drive_time_us is None else int(end.drive_time_us)
         completed = end is not None and bool(end.fields.get("completed", True))
         reason = ""
@@ -310,7 +330,7 @@ def score_procedures(data: RecordingData, spec: Any) -> tuple[ProcedureResult, .
                                            end_us, reason))
             continue
         window = data.window(name, start.fields.get("parameters") or {}, start_us, end_us,
-                             completed, reason)
+                             completed, reason, quality=quality)
         try:
             result = proc.score(window, spec)
         except (ProcedureError, ValueError, ArithmeticError) as exc:
@@ -320,11 +340,13 @@ def score_procedures(data: RecordingData, spec: Any) -> tuple[ProcedureResult, .
     return tuple(results)
 
 
-def score_recording(recording: Any, spec: Any) -> ScoredRun:
+def score_recording(recording: Any, spec: Spec) -> ScoredRun:
     """Score ``recording`` (a :class:`bench.recording.reader.Recording` or a path).
 
     Pure: the same file and spec always give equal results; nothing is written.
+    ``spec`` is a loaded spec (:func:`procedures.spec.load_spec`), else SpecError.
     """
+    spec = require_spec(spec)
     if isinstance(recording, (str, Path)):
         from bench.recording.reader import Recording
 
@@ -334,11 +356,11 @@ def score_recording(recording: Any, spec: Any) -> ScoredRun:
     return _score(recording, spec, str(getattr(recording, "path", "")))
 
 
-def _score(rec: Any, spec: Any, path: str) -> ScoredRun:
+def _score(rec: Any, spec: Spec, path: str) -> ScoredRun:
     data = RecordingData.load(rec)
     procedures = score_procedures(data, spec)
     reason = _run_reason(data.events, rec)
     if not procedures and not reason:
         reason = "the recording holds no procedure (no procedure_start event)"
-    return ScoredRun(procedures=procedures, spec_hash=str(getattr(spec, "hash", "")),
+    return ScoredRun(procedures=procedures, spec_hash=spec.hash,
                      recording=path, reason=reason)

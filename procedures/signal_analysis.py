@@ -15,10 +15,13 @@ Settling time (DESIGN.md, Time): the drive time from the applied (acknowledged) 
 until the metric enters its band and stays there until the end of the observation.
 The metric of window k is assigned to its centre c_k (a centred window has no lag for
 a metric that varies linearly across it). The entry time is interpolated linearly
-between the last window outside the band and the next one. If the metric is outside
-the band at the last window, the drive did not settle: the value is the observation
-length (a lower bound) with ``details["settled"] = 0`` and a note in ``reason``, so the
-limit judges it FAIL rather than ERROR.
+between the last window outside the band and the next one. A window whose fit did not
+converge (a large transient: the force is not one sinusoid there) is by definition not
+settled and counts as outside the band; only bad data (gaps, too few samples) in the
+observation, or a final-value span that cannot be fitted, make the estimate fail. If
+the metric is outside the band at the last window, the drive did not settle: the value
+is the observation length (a lower bound) with ``details["settled"] = 0`` and a note in
+``reason``, so the limit judges it FAIL rather than ERROR.
 
 Window lag: a centred window on a curved approach (an exponential settling) reports
 m + kappa W^2 m'' rather than m, which delays the band entry by about W^2 / (24 tau); this
@@ -180,17 +183,22 @@ def settling_time(
         raise SignalAnalysisError(f"expected the observation to end after the applied time "
                                   f"{applied_us} us, but it ends at {end_us} us")
     sel = fits.select(applied_us, end_us)
-    problem = _span_problem(sel, applied_us, end_us, "settling observation")
-    if problem:
-        return Estimate.failed(problem)
+    if len(sel) == 0:
+        return Estimate.failed(_span_problem(sel, applied_us, end_us, "settling observation"))
+    if not np.all(sel.data_ok):  # gaps, too few samples, bad times: the data are bad
+        return Estimate.failed(f"settling observation: {sel.problems()}")
+    unfitted = ~sel.ok  # the fit did not converge: by definition not settled there
     values, unc = metric_values(sel, metric)
+    values = np.where(unfitted, np.nan, values)
     lag = np.zeros_like(values)
     if lag_correction:
         keep = (fits.center_us >= applied_us) & (fits.center_us <= end_us)
         corrected = lag_corrected(fits, metric)[keep]
-        lag = np.abs(_deviation(values, 0.0, metric) - _deviation(corrected, 0.0, metric))
+        lag = np.nan_to_num(np.abs(_deviation(values, 0.0, metric)
+                                   - _deviation(corrected, 0.0, metric)))
         values = corrected
-    details: dict[str, float] = {"n_windows": float(values.size)}
+    details: dict[str, float] = {"n_windows": float(values.size),
+                                 "n_unfitted": float(np.count_nonzero(unfitted))}
     if band_center is None:
         if final_start_us is None:
             raise SignalAnalysisError("expected band_center or final_start_us, but got neither")
@@ -198,10 +206,15 @@ def settling_time(
         if len(final) == 0:
             return Estimate.failed("no analysis window in the final-value span "
                                    f"{final_start_us / US_PER_S:.3f}..{end_us / US_PER_S:.3f} s")
+        if not np.all(final.ok):
+            return Estimate.failed(f"the final value cannot be fitted: {final.problems()}")
         band_center = _mean(metric_values(final, metric)[0], metric)
         details["final_value"] = band_center
     details["band_center"] = band_center
     dev = np.abs(_deviation(values, band_center, metric))
+    dev = np.where(unfitted | ~np.isfinite(dev), np.inf, dev)
+    note = (f"{int(np.count_nonzero(unfitted))} analysis window(s) did not converge and "
+            f"count as outside the band" if np.any(unfitted) else "")
     outside = np.flatnonzero(dev > band_half_width)
     hop = fits.hop_s
     u_quant = hop / math.sqrt(12.0)
@@ -210,32 +223,39 @@ def settling_time(
         entered = int(sel.center_us[0])
         value = max(0.0, (entered - applied_us) / US_PER_S)
         details.update(settled=1.0, entered_us=float(entered))
-        return Estimate(True, value, COVERAGE_FACTOR * u_quant, "", details)
+        return Estimate(True, value, COVERAGE_FACTOR * u_quant, note, details)
     k = int(outside[-1])
     if k == values.size - 1:
         details.update(settled=0.0, entered_us=math.nan)
         observed = (end_us - applied_us) / US_PER_S
+        why = f"did not settle within the {observed:g} s observation (value is a lower bound)"
         return Estimate(True, observed, COVERAGE_FACTOR * u_quant,
-                        f"did not settle within the {observed:g} s observation "
-                        f"(value is a lower bound)", details)
+                        f"{why}; {note}" if note else why, details)
     d0, d1 = float(dev[k]), float(dev[k + 1])
     c0, c1 = int(sel.center_us[k]), int(sel.center_us[k + 1])
-    frac = (d0 - band_half_width) / (d0 - d1) if d0 > d1 else 1.0
-    entered_at = c0 + frac * (c1 - c0)
-    slope = abs(d0 - d1) / max((c1 - c0) / US_PER_S, 1e-12)
-    refined = _refine_crossing(sel.center_us, dev, entered_at, band_half_width,
-                               fits.window_s * US_PER_S * 1.0)
-    if refined is not None:
+    if math.isfinite(d0):
+        frac = (d0 - band_half_width) / (d0 - d1) if d0 > d1 else 1.0
+        entered_at = c0 + frac * (c1 - c0)
+        slope = abs(d0 - d1) / max((c1 - c0) / US_PER_S, 1e-12)
+    else:
+        # the last window outside did not converge: the metric is known only from c1 on
+        # (entry in (c0, c1], taken as c1; the hop term covers the rest)
+        entered_at, slope = float(c1), 0.0
+    finite = np.isfinite(dev)
+    refined = _refine_crossing(sel.center_us[finite], dev[finite], entered_at,
+                               band_half_width, fits.window_s * US_PER_S * 1.0)
+    if refined is not None and refined[0] > c0:
         entered_at, slope = refined
-    u_metric = float(max(unc[k], unc[k + 1]))
-    u_noise = u_metric / slope if slope > 0 else math.inf
+    u_metric = float(np.nanmax(unc[k:k + 2])) if np.any(np.isfinite(unc[k:k + 2])) else 0.0
+    u_noise = u_metric / slope if slope > 0 else (0.0 if not math.isfinite(d0) else math.inf)
     # residual window lag: taken as at most the size of the correction (rectangular)
-    u_lag = float(max(lag[k], lag[k + 1])) / slope / math.sqrt(3.0) if slope > 0 else 0.0
+    lag_here = float(max(lag[k], lag[k + 1]))
+    u_lag = lag_here / slope / math.sqrt(3.0) if slope > 0 else 0.0
     u = math.sqrt(u_quant**2 + u_noise**2 + u_lag**2)
-    details["lag_correction_s"] = float(max(lag[k], lag[k + 1])) / slope if slope > 0 else 0.0
+    details["lag_correction_s"] = lag_here / slope if slope > 0 else 0.0
     details.update(settled=1.0, entered_us=entered_at)
     return Estimate(True, max(0.0, (entered_at - applied_us) / US_PER_S), COVERAGE_FACTOR * u,
-                    "", details)
+                    note, details)
 
 
 # Second moment of the weight a window's estimate puts on the metric along the window,
@@ -256,6 +276,7 @@ def lag_corrected(fits: WindowFits, metric: Metric) -> npt.NDArray[np.float64]:
     subtracted; windows without both neighbours are left as they are.
     """
     values, _ = metric_values(fits, metric)
+    values = np.where(fits.ok, values, np.nan)  # an unfitted window corrects no neighbour
     out = values.copy()
     shift = max(1, round(fits.window_s / fits.hop_s))
     if values.size <= 2 * shift:

@@ -5,10 +5,15 @@ frozen records (:mod:`procedures.spec_records`) and validates it: every error na
 the key and what was expected, unknown keys are rejected with the list of valid ones,
 and each limit's declared uncertainty must be at most a quarter of its tolerance
 (4:1 test uncertainty ratio; tolerance per limit kind in :mod:`procedures.spec_records`).
+Each procedure of the spec must be a registered one, with the measurements it declares,
+and its ``parameters`` table is the stimulus of the procedure (validated into the
+record of :mod:`procedures.stimulus`, attached as ``ProcedureSpec.stimulus``; the
+observation must cover every span scored).
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import importlib.resources
 import math
@@ -50,6 +55,7 @@ __all__ = [
     "default_spec_path",
     "limit_tolerance",
     "load_spec",
+    "packaged_spec",
     "parse_spec",
 ]
 
@@ -208,10 +214,51 @@ def parse_spec(data: Mapping[str, Any], *, path: str = "<memory>", file_hash: st
         raise SpecError("spec.procedures: expected a table of procedures, but got "
                         f"{_fmt(procs_raw)}")
     procedures = tuple(_procedure(name, table, analysis) for name, table in procs_raw.items())
+    procedures = tuple(_bind_procedure(p, (low, high)) for p in procedures)
     return Spec(name=_text(head["name"], "spec.spec.name"),
                 title=str(head.get("title", "")), source=str(head.get("source", "")),
                 rated_frequency_hz=rated, band_low_hz=low, band_high_hz=high,
                 analysis=analysis, procedures=procedures, path=path, file_hash=file_hash)
+
+
+def _bind_procedure(proc: ProcedureSpec, band_hz: tuple[float, float]) -> ProcedureSpec:
+    """Check ``proc`` against the registered procedure of its name and attach its stimulus.
+
+    The procedure must be registered; its measurements must be ones the procedure
+    declares (with the unit it reports), every non-optional declared measurement must
+    be present, and its parameters must build the procedure's stimulus record
+    (:func:`procedures.stimulus.parameters_from_spec`).
+    """
+    # imported here: the registry imports the procedure modules, which use the records
+    from procedures.registry import UnknownProcedure, procedure_class
+    from procedures.stimulus import parameters_from_spec
+
+    where = f"spec.{proc.name}"
+    try:
+        cls = procedure_class(proc.name)
+    except UnknownProcedure as exc:
+        raise SpecError(f"spec.procedures: {exc}") from None
+    declared = {d.name: d for d in cls.measurements}
+    for m in proc.measurements:
+        decl = declared.get(m.name)
+        if decl is None:
+            raise SpecError(f"spec.{m.key}: expected a measurement the procedure declares "
+                            f"({', '.join(declared)}), but got {m.name!r}")
+        if m.unit != decl.unit:
+            raise SpecError(f"spec.{m.key}.limit.unit: expected {decl.unit!r} (the unit "
+                            f"the procedure reports), but got {m.unit!r}")
+    missing = [d.name for d in cls.measurements
+               if not d.optional and not proc.has_measurement(d.name)]
+    if missing:
+        raise SpecError(f"{where}.measurements: missing required measurement(s) "
+                        f"{', '.join(missing)}")
+    return replace(proc, stimulus=parameters_from_spec(cls.parameters_type, proc, band_hz))
+
+
+@functools.lru_cache(maxsize=1)
+def packaged_spec() -> Spec:
+    """The packaged Table 4 spec, loaded once (Spec records are frozen)."""
+    return load_spec()
 
 
 def _analysis(table: Any) -> AnalysisSettings:

@@ -14,6 +14,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field, replace
 from types import MappingProxyType
+from typing import Any
 
 from procedures.errors import SpecError
 from procedures.results import Limit, MeasurementResult
@@ -140,17 +141,27 @@ class MeasurementSpec:
                                            reason or "no value could be measured")
         res = MeasurementResult.judged(self.procedure, label, value, self.limit,
                                        self.judging_uncertainty(computed_uncertainty), details)
-        if reason and not res.reason:
-            res = replace(res, reason=reason)
+        if reason:  # keep the estimator's note (e.g. "did not settle") after the verdict's
+            res = replace(res, reason=f"{res.reason}; {reason}" if res.reason else reason)
         return res
 
 
 @dataclass(frozen=True)
 class ProcedureSpec:
+    """One procedure of the spec: its stimulus (the only source of its values) and limits.
+
+    ``parameters`` is the raw ``[procedures.<name>.parameters]`` table; ``stimulus`` the
+    validated record built from it on load (a :mod:`procedures.stimulus` class).
+    """
+
     name: str
     description: str
     parameters: Mapping[str, float | tuple[float, ...]]
     measurements: tuple[MeasurementSpec, ...]
+    stimulus: Any = None
+
+    def has_measurement(self, name: str) -> bool:
+        return any(m.name == name for m in self.measurements)
 
     def measurement(self, name: str) -> MeasurementSpec:
         for m in self.measurements:
@@ -188,6 +199,13 @@ class Spec:
             return self.file_hash
         extra = json.dumps(dict(sorted(self.overrides.items())), sort_keys=True)
         return hashlib.sha256(f"{self.file_hash}\n{extra}".encode()).hexdigest()
+
+    @property
+    def band_hz(self) -> tuple[float, float]:
+        return self.band_low_hz, self.band_high_hz
+
+    def has_procedure(self, name: str) -> bool:
+        return any(p.name == name for p in self.procedures)
 
     def procedure(self, name: str) -> ProcedureSpec:
         for p in self.procedures:

@@ -90,10 +90,11 @@ class FrequencyAccuracy(Procedure):
         MeasurementDecl("frequency_error", "%",
                         "worst steady-state frequency error over the band points"),
         MeasurementDecl("amplitude_error", "%",
-                        "worst steady-state amplitude error over the band points",
-                        optional=True),
+                        "worst steady-state amplitude error over the band points, "
+                        "relative to the commanded amplitude"),
         MeasurementDecl("phase_error", "deg",
-                        "worst steady-state phase error over the band points", optional=True),
+                        "worst steady-state phase error over the band points, "
+                        "relative to the reference timeline"),
     )
 
     def run(self, ctx: ProcedureContext) -> None:
@@ -113,5 +114,4 @@ class FrequencyAccuracy(Procedure):
         p = self.parameters
         points = tuple((f, point_purpose(f)) for f in p.frequencies_hz)
         return score_band_points(self, window, spec, points=points,
-                                 settle_us=seconds_to_us(p.settle_s),
-                                 observe_us=seconds_to_us(p.observe_s))
+                                 settle_us=seconds_to_us(p.settle_s))

@@ -2,8 +2,9 @@
 
 Schedule (all in drive time): bring the drive to RUNNING at the base level,
 hold ``settle_s``, command the step, hold ``observe_s`` after the drive's
-acknowledged applied time. Scoring: settling time from that applied time, and
-the steady-state error of the stepped quantity over the spec's steady window.
+acknowledged applied time (values: the spec's ``parameters`` tables). Scoring:
+settling time from that applied time, and the steady-state error of the stepped
+quantity over the spec's steady window.
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 from typing import Any, ClassVar
 
 from procedures.drive_steps import ScheduleSession, seconds_to_us
-from procedures.measure import score_step
+from procedures.measure import STEP_PURPOSE, score_step
 from procedures.procedure import MeasurementDecl, Procedure, ProcedureContext
 from procedures.results import ProcedureResult
 from procedures.stimulus import (
@@ -20,9 +21,6 @@ from procedures.stimulus import (
     PhaseStepParameters,
 )
 from procedures.window import ProcedureWindow
-
-STEP_PURPOSE = "step"
-BASE_PURPOSE = "start level"
 
 _SETTLING = MeasurementDecl(
     "settling_time", "s",
@@ -51,8 +49,7 @@ class _StepProcedure(Procedure):
             session.hold_until(ack.applied_time_us + seconds_to_us(p.observe_s), "observe")
 
     def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
-        return score_step(self, window, spec,
-                          observe_us=seconds_to_us(self.parameters.observe_s))
+        return score_step(self, window, spec)
 
 
 class AmplitudeStep(_StepProcedure):

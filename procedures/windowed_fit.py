@@ -46,11 +46,13 @@ PhaseReference = Callable[[IntArray], FloatArray] | tuple[npt.ArrayLike, npt.Arr
 WINDOW_OK = 0
 WINDOW_TOO_FEW = 1
 WINDOW_GAP = 2
-WINDOW_NO_FIT = 3
+WINDOW_NO_FIT = 3  # the data are fine, the model does not fit them (e.g. a transient)
+WINDOW_BAD_TIMES = 4  # the record's sample times do not increase: the data are bad
 _WINDOW_REASONS = {
     WINDOW_TOO_FEW: "too few samples",
     WINDOW_GAP: "gap in the samples",
     WINDOW_NO_FIT: "sine fit did not converge",
+    WINDOW_BAD_TIMES: "sample times do not increase",
 }
 
 
@@ -102,6 +104,11 @@ class WindowFits:
     @property
     def ok(self) -> BoolArray:
         return np.asarray(self.status == WINDOW_OK)
+
+    @property
+    def data_ok(self) -> BoolArray:
+        """Windows whose data are usable (fitted, or only the fit did not converge)."""
+        return np.asarray((self.status == WINDOW_OK) | (self.status == WINDOW_NO_FIT))
 
     def __len__(self) -> int:
         return int(self.center_us.size)
@@ -266,7 +273,7 @@ def sliding_sine_fit(
     status[n < max(min_fill * expected, 8)] = WINDOW_TOO_FEW
     status[(status == WINDOW_OK) & (gap > max_gap_us)] = WINDOW_GAP
     if problem:
-        status[:] = WINDOW_NO_FIT
+        status[:] = WINDOW_BAD_TIMES
 
     if ref_fn is not None:
         ref_center = np.asarray(ref_fn(centers), dtype=np.float64)

@@ -22,28 +22,13 @@ from typing import Any
 
 import click
 
+from bench.cli import ErrorReportingGroup
 from bench.exit_codes import ExitCode
 from drivers.options import bus_options
 
 
-class _Group(click.Group):
-    def invoke(self, ctx: click.Context) -> Any:
-        from bench.cli import project_errors, usage_errors
-
-        debug = bool(ctx.params.get("debug"))
-        try:
-            return super().invoke(ctx)
-        except project_errors() as exc:
-            if debug:
-                raise
-            code = ExitCode.USAGE if isinstance(exc, usage_errors()) else ExitCode.ERROR
-            click.echo(f"error: {exc}", err=True)
-            ctx.exit(int(code))
-        except OSError as exc:
-            if debug:
-                raise
-            click.echo(f"error: {exc}", err=True)
-            ctx.exit(int(ExitCode.ERROR))
+class _Group(ErrorReportingGroup):
+    os_error_code = ExitCode.ERROR  # a port or bus that cannot be used
 
 
 @click.group(cls=_Group, context_settings={"help_option_names": ["-h", "--help"]})

@@ -184,7 +184,7 @@ class ActuatorConfig:
         out: dict[str, Any] = {name: dataclasses.asdict(getattr(self.parameters, name))
                                for name in _SECTIONS}
         out["defects"] = dataclasses.asdict(self.defects)
-        sup = self.supervisor
+        sup: Any = self.supervisor
         is_record = dataclasses.is_dataclass(sup) and not isinstance(sup, type)
         out["supervisor"] = dataclasses.asdict(sup) if is_record else dict(sup)
         return out

@@ -221,8 +221,10 @@ class VirtualDrive:
             timing = self._timing.copy()
             timing[T_T0] = t0
             timing[T_N] = n_steps
-            current_noise = self._current_rng.standard_normal((n_steps, 2), dtype=np.float32)
-            force_noise = self._force_rng.standard_normal((fast_times.shape[0],), dtype=np.float32)
+            current_noise = np.asarray(
+                self._current_rng.standard_normal((n_steps, 2), dtype=np.float32))
+            force_noise = np.asarray(
+                self._force_rng.standard_normal((fast_times.shape[0],), dtype=np.float32))
             faults = run_block(
                 self._plant, self._ctrl, self._glob, self._side, self._fw,
                 int(self._supervisor.strategy), timing, ref, current_noise, force_noise,

@@ -6,13 +6,40 @@ from pathlib import Path
 
 import click
 
+_CANDIDATE_FLAGS = ("--candidate", "-c")
 
-@click.command("compare")
+
+class _CandidateListCommand(click.Command):
+    """Lets ``--candidate`` take several files, as a shell glob gives them.
+
+    ``bench compare A/*.mcap --candidate B/*.mcap`` expands to
+    ``--candidate B/1.mcap B/2.mcap``; every plain argument after ``--candidate``
+    (up to the next option) is a candidate, not a baseline.
+    """
+
+    def parse_args(self, ctx: click.Context, args: list[str]) -> list[str]:
+        rewritten: list[str] = []
+        in_candidates = False
+        for arg in args:
+            if arg in _CANDIDATE_FLAGS:
+                in_candidates = True
+                continue
+            if arg.startswith("-"):
+                in_candidates = False
+                rewritten.append(arg)
+            elif in_candidates:
+                rewritten.extend(("--candidate", arg))
+            else:
+                rewritten.append(arg)
+        return super().parse_args(ctx, rewritten)
+
+
+@click.command("compare", cls=_CandidateListCommand)
 @click.argument("baseline", nargs=-1, required=True,
                 type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--candidate", "-c", "candidate", multiple=True, required=True,
               type=click.Path(dir_okay=False, path_type=Path),
-              help="A candidate recording (.mcap) or run record (.json); repeat for repeats.")
+              help="Candidate recordings (.mcap) or run records (.json): one or more files.")
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Spec for scoring recordings and for the regression rules.")
 @click.option("--format", "-f", "output_format", default="terminal", show_default=True,

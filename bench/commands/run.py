@@ -14,11 +14,31 @@ import click
 from drivers.options import bus_options
 
 _REPORT_DEFAULT = "terminal,json,junit,html,md"
+# python-can's socketcand client logs this WARNING on every partial TCP read (normal
+# stream reassembly, not a fault); without a logging setup it floods stderr.
+_SOCKETCAND_LOGGER = "can.interfaces.socketcand.socketcand"
+_SOCKETCAND_NOISE = "Got incomplete message"
+
+
+@contextmanager
+def _quiet_socketcand_reassembly() -> Iterator[None]:
+    import logging
+
+    def keep(record: logging.LogRecord) -> bool:
+        return not str(record.msg).startswith(_SOCKETCAND_NOISE)
+
+    logger = logging.getLogger(_SOCKETCAND_LOGGER)
+    logger.addFilter(keep)
+    try:
+        yield
+    finally:
+        logger.removeFilter(keep)
 
 
 @contextmanager
 def _abort_on_signals(guard: Any) -> Iterator[None]:
     """SIGINT and SIGTERM request an abort of the run (handlers restored on exit)."""
+    import os
     import signal
     import threading
 
@@ -26,13 +46,19 @@ def _abort_on_signals(guard: Any) -> Iterator[None]:
         yield
         return
 
+    received: list[str] = []
+
     def handler(signum: int, frame: FrameType | None) -> None:
+        # no print() here: a signal may land while the main thread writes to stderr
         name = signal.Signals(signum).name
-        if guard.requested is not None:
-            click.echo(f"bench run: {name} again: already stopping safely, please wait",
-                       err=True)
-            return
-        guard.request(f"{name} received (operator abort)")
+        received.append(name)
+        if len(received) == 1:
+            guard.request(f"{name} received (operator abort)")
+        elif len(received) == 2:
+            os.write(2, f"bench run: {name} again: stopping safely, please wait "
+                        "(once more quits at once; the recording may then be cut)\n".encode())
+        else:
+            raise SystemExit(3)  # ExitCode.ERROR: the run broke
 
     previous = {sig: signal.signal(sig, handler) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
@@ -136,7 +162,7 @@ def command(interface: str | None, channel: str | None, bitrate: int | None,
     guard = AbortGuard()
     progress = StderrProgress()
     try:
-        with _abort_on_signals(guard):
+        with _abort_on_signals(guard), _quiet_socketcand_reassembly():
             result = run_campaign(settings, progress=progress, abort=guard)
     except RunAborted as exc:
         click.echo(f"error: run aborted before anything was recorded: {exc.reason}", err=True)

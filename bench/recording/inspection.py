@@ -49,6 +49,8 @@ def summarize(path: Path) -> list[str]:
         for direction, stats in rec.frame_stats.items():
             s = stats.as_dict()
             lines.append(f"  {direction}: " + ", ".join(f"{k} {v}" for k, v in s.items()))
+        if rec.error_frame_count:
+            lines.append(f"  error frames from the interface: {rec.error_frame_count}")
     return lines
 
 

@@ -192,6 +192,11 @@ class Recording:
     def frame_count(self) -> int:
         return len(self._raw)
 
+    @property
+    def error_frame_count(self) -> int:
+        """Error frames the interface reported (recorded flagged, never decoded)."""
+        return int(np.count_nonzero(self._raw.is_error))
+
     def frames(self, start_ns: int | None = None, end_ns: int | None = None
                ) -> Iterator[can.Message]:
         """Every raw frame (both directions) in recording order, as python-can messages."""

@@ -43,9 +43,9 @@ def report_basename(record: RunRecord) -> str:
 
 
 def summary_line(record: RunRecord) -> str:
-    """``PASS: 12 passed, 0 failed, 0 inconclusive, 0 errors`` (+ the run's reason)."""
+    """``PASS: 12 passed, 0 failed, 0 inconclusive, 0 errors, 3 informational`` (+ reason)."""
     counts = record.counts()
     text = (f"{record.outcome.value}: {counts[Outcome.PASS]} passed, "
             f"{counts[Outcome.FAIL]} failed, {counts[Outcome.INCONCLUSIVE]} inconclusive, "
-            f"{counts[Outcome.ERROR]} errors")
+            f"{counts[Outcome.ERROR]} errors, {record.informational_count()} informational")
     return f"{text} ({record.reason})" if record.reason else text

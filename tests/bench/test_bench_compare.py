@@ -181,7 +181,6 @@ def test_bench_report_from_a_run_record(tmp_path: Path) -> None:
 
 
 def test_bench_compare_exit_codes(tmp_path: Path) -> None:
-    pytest.importorskip("procedures.spec", reason="needs procedures/spec.py")
     from click.testing import CliRunner
 
     from bench.cli import cli
@@ -208,10 +207,17 @@ def test_bench_compare_exit_codes(tmp_path: Path) -> None:
     page = runner.invoke(cli, ["compare", *base, "--candidate", slow, "-f", "html",
                                "-o", str(html_out)])
     assert page.exit_code == 1 and "REGRESSION" in html_out.read_text(encoding="utf-8")
+    # a shell glob after --candidate gives several candidates, not extra baselines
+    slow2 = _save(run(0.46, 200.0, 1.0), tmp_path / "c4.json")
+    globbed = runner.invoke(cli, ["compare", *base, "--candidate", slow, slow2,
+                                  "--format", "json"])
+    assert globbed.exit_code == 1, globbed.output
+    counts = json.loads(globbed.output[globbed.output.index("{"):])
+    assert (len(counts["baseline"]), len(counts["candidate"])) == (2, 2)
 
 
 def test_rules_come_from_the_spec_file() -> None:
-    spec_module = pytest.importorskip("procedures.spec", reason="needs procedures/spec.py")
+    import procedures.spec as spec_module
     from bench.compare import spec_rules
 
     spec = spec_module.load_spec()

@@ -1,7 +1,9 @@
 """The ``actuator_bench`` pytest plugin, exercised by pytester on an ordinary acceptance test file.
 
 (``pytester`` itself is enabled in tests/conftest.py, the root conftest, because
-pytest only honours ``pytest_plugins`` there.)
+pytest only honours ``pytest_plugins`` there.) The inner runs are subprocesses: an
+in-process run restores ``sys.modules`` afterwards, which drops numba modules that
+numba has already registered, and the next compilation in this process fails.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ def test_needs_the_rig(drive_client):
 def test_plugin_runs_acceptance_tests_on_the_virtual_actuator(
         pytester: pytest.Pytester) -> None:
     pytester.makepyfile(test_acceptance=ACCEPTANCE_TESTS)
-    result = pytester.runpytest("-p", "no:cacheprovider", "-rs")
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "-rs")
     result.assert_outcomes(passed=3, skipped=1)
     result.stdout.fnmatch_lines(["*hil test: no real CAN bus configured*"])
 
@@ -60,7 +62,7 @@ def test_on_the_rig(bench_config):
     assert bench_config.clock == "realtime"
     assert bench_config.bus.interface == "virtual"
 ''')
-    result = pytester.runpytest("-p", "no:cacheprovider", "--bench-interface", "virtual",
+    result = pytester.runpytest_subprocess("-p", "no:cacheprovider", "--bench-interface", "virtual",
                                 "--bench-channel", "plugin-test-unused")
     result.assert_outcomes(passed=1)
 

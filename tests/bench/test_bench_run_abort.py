@@ -45,7 +45,7 @@ def test_a_signal_disables_the_drive_and_reports_the_run_aborted(
     proc = subprocess.Popen(
         [str(BENCH), "run", "--clock", "realtime", "--procedure", "synchronization",
          "--out", str(tmp_path), "--report", "json"],
-        cwd=PROJECT_ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        cwd=PROJECT_ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     stderr: list[str] = []
     reader = threading.Thread(target=lambda: stderr.extend(iter(proc.stderr.readline, "")),
                               daemon=True)  # type: ignore[union-attr]
@@ -54,7 +54,8 @@ def test_a_signal_disables_the_drive_and_reports_the_run_aborted(
         _wait_for_line(stderr, "procedure 1/1 synchronization", proc, START_TIMEOUT_S)
         time.sleep(1.5)  # mid-procedure: the drive is spinning
         proc.send_signal(signum)
-        proc.communicate(timeout=RUN_TIMEOUT_S)
+        proc.wait(timeout=RUN_TIMEOUT_S)
+        reader.join(timeout=5)  # everything the process wrote is read
     finally:
         if proc.poll() is None:
             proc.kill()

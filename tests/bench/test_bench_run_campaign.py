@@ -138,6 +138,7 @@ def test_procedure_selection_and_repeat(tmp_path: Path) -> None:
     for record in records:
         assert [p.name for p in record.procedures] == ["frequency_step", "minimum_force"]
         assert record.dut.strategy == "parallel"
+        assert "parallel" in record.dut.identity  # asked after the strategy was selected
         html = (tmp_path / f"{Path(record.recording_path).stem}.html").read_text()
         assert "<img" in html
     # different noise seeds per repeat: the same measurement, not the same numbers
@@ -191,3 +192,51 @@ def test_realtime_and_lockstep_give_the_same_verdicts_within_uncertainty(
         assert m.value is not None and other.value is not None
         tolerance = max(m.uncertainty or 0.0, other.uncertainty or 0.0)
         assert abs(other.value - m.value) <= tolerance, (m.name, m.value, other.value, tolerance)
+
+
+@pytest.fixture()
+def served_actuator() -> Iterator[int]:
+    """A physics virtual actuator (lockstep) behind a socketcand server on 127.0.0.1."""
+    import can
+
+    from virtual_hw.embedded import start_embedded
+    from virtual_hw.simulation import VirtualDrive
+    from virtual_hw.socketcand_server import SocketcandServer
+
+    actuator = start_embedded(VirtualDrive.from_file, clock="lockstep")
+    hub = can.Bus(interface="virtual", channel=actuator.channel)
+    server = SocketcandServer(hub, port=0).start()
+    try:
+        yield server.port
+    finally:
+        server.stop()
+        hub.shutdown()
+        actuator.stop()
+
+
+def test_a_station_file_puts_the_campaign_on_its_bus(tmp_path: Path,
+                                                     served_actuator: int) -> None:
+    station = tmp_path / "station.toml"
+    station.write_text(
+        'station_id = "ci-loopback"\ndut_serial = "VDA-0042"\noperator = "night shift"\n'
+        '[bus]\ninterface = "socketcand"\nchannel = "vcan0"\n'
+        f'[bus.kwargs]\nhost = "127.0.0.1"\nport = {served_actuator}\n')
+    result = invoke("--station", str(station), "--clock", "lockstep", "--out", str(tmp_path),
+                    "--procedure", "minimum_force", "--report", "json")
+    assert result.exit_code in (0, 1), result.stderr
+    (record,) = [RunRecord.load(p) for p in tmp_path.glob("*.json")]
+    assert record.station.id == "ci-loopback"
+    assert record.station.operator == "night shift"
+    assert record.dut.serial == "VDA-0042"
+    assert record.clock_mode == "lockstep"
+    assert "socketcand" in result.stderr
+    with Recording.open(record.recording_path) as rec:
+        assert "virtual_actuator" not in rec.metadata  # the bench only knows a bus
+        assert "socketcand" in rec.metadata["station"]["target"]
+
+
+def test_virtual_knobs_with_a_bus_are_a_usage_error(tmp_path: Path) -> None:
+    result = invoke("--interface", "virtual", "--channel", "nobody-here",
+                    "--virtual-set", "defects.phase_offset_deg=20", "--out", str(tmp_path))
+    assert result.exit_code == 2
+    assert result.stderr.startswith("error: --virtual-params/--virtual-set")

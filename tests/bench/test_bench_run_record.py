@@ -55,7 +55,9 @@ def test_record_takes_results_and_metadata() -> None:
     error_m = record.procedures[1].measurements[1]
     assert error_m.value is None and error_m.uncertainty is None  # NaN becomes null
     counts = record.counts()
-    assert counts[Outcome.PASS] == 1 and counts[Outcome.FAIL] == 2 and counts[Outcome.ERROR] == 1
+    # the informational speed difference fails its limit but is not counted as a failure
+    assert counts[Outcome.PASS] == 1 and counts[Outcome.FAIL] == 1 and counts[Outcome.ERROR] == 1
+    assert record.informational_count() == 1
 
 
 def test_json_round_trip_and_schema() -> None:

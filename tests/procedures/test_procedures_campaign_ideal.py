@@ -46,6 +46,14 @@ def test_every_procedure_passes_on_the_ideal_drive(ideal_recording: Path) -> Non
     assert by_name[("phase_step", "phase_error")].value == pytest.approx(0.0, abs=0.05)
     assert by_name[("frequency_accuracy", "frequency_error")].value == pytest.approx(
         0.0, abs=1e-3)
+    # the band points report amplitude and phase steady-state errors too (Table 4: 5 %)
+    band_amplitude = by_name[("frequency_accuracy", "amplitude_error")]
+    band_phase = by_name[("frequency_accuracy", "phase_error")]
+    assert (band_amplitude.limit.low, band_amplitude.limit.high) == (-5.0, 5.0)
+    assert (band_phase.limit.low, band_phase.limit.high) == (-9.0, 9.0)
+    assert band_amplitude.value == pytest.approx(0.0, abs=0.05)
+    assert band_phase.value == pytest.approx(0.0, abs=0.05)
+    assert band_amplitude.details["at_23_hz"] == pytest.approx(0.0, abs=0.05)
     # an instant step reads as settled at the first window centre after the applied time
     window_s = load_spec().measurement("amplitude_step", "settling_time").window_s
     assert by_name[("amplitude_step", "settling_time")].value == pytest.approx(
@@ -112,6 +120,9 @@ def test_bench_score_prints_the_table_and_exits_with_the_verdict(ideal_recording
     assert as_json.exit_code == 0
     record = json.loads(as_json.output)
     assert record["outcome"] == "PASS"
+    band = next(p for p in record["procedures"] if p["name"] == "frequency_accuracy")
+    assert [m["name"] for m in band["measurements"]] == ["frequency_error", "amplitude_error",
+                                                         "phase_error"]
 
 
 def test_bench_score_bad_input_is_one_line_and_exit_2(tmp_path: Path) -> None:

@@ -53,8 +53,10 @@ def test_nominal_cross_coupled_passes_every_table4_measurement(nominal_run: Scor
 FAILS = frozenset({Outcome.FAIL})
 DRIFTING = frozenset({Outcome.FAIL, Outcome.INCONCLUSIVE})
 DEFECTS: dict[str, dict[tuple[str, str], frozenset[Outcome]]] = {
-    # +20 deg on phi*: well beyond the 9 deg steady-state phase limit
-    "defects.phase_offset_deg=20": {("phase_step", "phase_error"): FAILS},
+    # +20 deg on phi*: well beyond the 9 deg steady-state phase limit, after the phase
+    # step and at every point of the working band
+    "defects.phase_offset_deg=20": {("phase_step", "phase_error"): FAILS,
+                                    ("frequency_accuracy", "phase_error"): FAILS},
     # f* 0.2 % high: beyond the 0.1 % frequency limit; the phase against the nominal
     # reference then drifts 15 deg/s, so the phase step does not settle and its mean phase
     # error has a wide spread (FAIL or, within that spread, INCONCLUSIVE)
@@ -62,7 +64,8 @@ DEFECTS: dict[str, dict[tuple[str, str], frozenset[Outcome]]] = {
         ("frequency_step", "frequency_error"): FAILS,
         ("frequency_accuracy", "frequency_error"): FAILS,
         ("phase_step", "settling_time"): FAILS,
-        ("phase_step", "phase_error"): DRIFTING},
+        ("phase_step", "phase_error"): DRIFTING,
+        ("frequency_accuracy", "phase_error"): DRIFTING},
     # 300 N/s slew: the 300 N step takes 1 s, twice the 0.5 s settling limit
     "defects.amplitude_slew_n_per_s=300": {("amplitude_step", "settling_time"): FAILS},
 }

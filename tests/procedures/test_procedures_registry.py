@@ -15,7 +15,6 @@ from procedures.registry import (
     procedure_names,
 )
 from procedures.spec import load_spec
-from procedures.spec_rules import has_rule
 
 TABLE4_PROCEDURES = {"minimum_force", "amplitude_step", "frequency_step", "phase_step",
                      "frequency_accuracy", "synchronization"}
@@ -42,7 +41,7 @@ def test_every_required_measurement_is_in_the_spec() -> None:
     for procedure in all_procedures():
         for m in procedure.measurements:
             if not m.optional:
-                assert has_rule(spec, procedure.name, m.name), f"{procedure.name}.{m.name}"
+                assert spec.procedure(procedure.name).has_measurement(m.name), m.name
 
 
 @pytest.mark.parametrize("name", sorted(TABLE4_PROCEDURES))

@@ -113,10 +113,9 @@ def test_recording_without_run_end_sets_the_run_reason(tmp_path: Path) -> None:
     assert run.procedures[0].outcome is Outcome.PASS
 
 
-@pytest.mark.parametrize("spec", [None])
+@pytest.mark.parametrize("spec", [None, {"procedures": {}}])
 def test_scoring_without_a_spec_is_a_clear_error(tmp_path: Path, spec: object) -> None:
     from procedures.errors import SpecError
-    from procedures.spec_rules import rule_for
 
-    with pytest.raises(SpecError, match="expected a spec"):
-        rule_for(spec, "amplitude_step", "settling_time")
+    with pytest.raises(SpecError, match="expected a spec to score against"):
+        score_recording(tmp_path / "never_opened.mcap", spec)  # type: ignore[arg-type]

@@ -7,13 +7,15 @@ harmonics, offset, quantisation and dropped frames (see procedures.synthetic_for
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
 from procedures.errors import SignalAnalysisError
 from procedures.signal_analysis import settling_time, sliding_sine_fit
 from procedures.spec import load_spec
-from procedures.synthetic_force import Step, SyntheticForce
+from procedures.synthetic_force import Step, SyntheticForce, constant
 
 APPLIED = 2_000_000  # drive time of the acknowledged step, us
 TOLERANCE_S = 0.010  # issue 5: settling time within 10 ms of the truth
@@ -143,3 +145,83 @@ def test_settling_argument_errors() -> None:
                       band_half_width=1.0, band_center=800.0)
     with pytest.raises(SignalAnalysisError, match="band_center or final_start_us"):
         settling_time(fits, "amplitude", applied_us=APPLIED, end_us=end, band_half_width=1.0)
+
+
+# -- transients the sine model cannot follow (fix: they are "not settled", not ERROR) -----
+# The force reverses through zero (amplitude 800 -> -800 N, tau 30 ms: a 180 deg phase step
+# made by a drive that passes through zero force, like the parallel strategy), and the phase
+# then approaches its final value from -60 deg with tau 0.1 s. Windows holding the zero
+# crossing are no single sinusoid: their four-parameter fits do not converge.
+REVERSAL_TAU_S = 0.03
+PHASE_TAU_S = 0.1
+
+
+def _reversal(seed: int, **kw: object) -> SyntheticForce:
+    return SyntheticForce(amplitude=Step(800.0, -800.0, APPLIED, REVERSAL_TAU_S),
+                          phase_deg=Step(-60.0, 0.0, APPLIED, PHASE_TAU_S), noise_rms_n=8.0,
+                          duration_s=5.0, seed=seed, **kw)  # type: ignore[arg-type]
+
+
+def _phase_fits(truth: SyntheticForce, end_us: int):  # type: ignore[no-untyped-def]
+    m = load_spec().measurement("phase_step", "settling_time")
+    assert m.window_s and m.hop_s
+    t, x = truth.sample()
+    return sliding_sine_fit(t, x, window_s=m.window_s, hop_s=m.hop_s, start_us=APPLIED,
+                            end_us=end_us, reference=truth.reference_phase_rad,
+                            frequency_hz=21.5, harmonics=m.harmonics)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_unconverged_transient_windows_count_as_outside_the_band(seed: int) -> None:
+    from procedures.windowed_fit import WINDOW_NO_FIT
+
+    fits = _phase_fits(_reversal(seed), APPLIED + 2_000_000)
+    unfitted = fits.center_us[fits.status == WINDOW_NO_FIT]
+    assert unfitted.size >= 2 and int(unfitted.max()) < APPLIED + 150_000  # the transient
+    est = settling_time(fits, "phase", applied_us=APPLIED, end_us=APPLIED + 1_950_000,
+                        band_half_width=9.0, final_start_us=APPLIED + 1_000_000)
+    assert est.ok, est.reason
+    assert est.details["settled"] == 1.0
+    assert est.details["n_unfitted"] == unfitted.size
+    assert "did not converge" in est.reason
+    # the phase (-60 deg from its final value) enters +-9 deg at tau ln(60 / 9)
+    expected = PHASE_TAU_S * math.log(60.0 / 9.0)
+    assert abs((est.value or 0.0) - expected) <= TOLERANCE_S, (est.value, expected)
+
+
+def test_settling_right_after_unconverged_windows_is_after_them() -> None:
+    # the reversal alone: the phase is final as soon as the fits converge again
+    truth = SyntheticForce(amplitude=Step(800.0, -800.0, APPLIED, REVERSAL_TAU_S),
+                           phase_deg=constant(0.0), noise_rms_n=8.0, duration_s=5.0)
+    from procedures.windowed_fit import WINDOW_NO_FIT
+
+    fits = _phase_fits(truth, APPLIED + 2_000_000)
+    last_unfitted = int(fits.center_us[fits.status == WINDOW_NO_FIT].max())
+    est = settling_time(fits, "phase", applied_us=APPLIED, end_us=APPLIED + 1_950_000,
+                        band_half_width=9.0, final_start_us=APPLIED + 1_000_000)
+    assert est.ok and est.value is not None, est.reason
+    entered = APPLIED + est.value * 1e6
+    assert last_unfitted < entered <= last_unfitted + 0.1 * 1e6  # within a window after
+    assert 0 < est.uncertainty < 0.02
+
+
+def test_unconverged_final_value_span_is_an_error() -> None:
+    # the same reversal, 1.5 s after the applied time: inside the final-value span
+    late = APPLIED + 1_500_000
+    truth = SyntheticForce(amplitude=Step(800.0, -800.0, late, REVERSAL_TAU_S),
+                           phase_deg=constant(0.0), noise_rms_n=8.0, duration_s=5.0)
+    est = settling_time(_phase_fits(truth, APPLIED + 2_000_000), "phase", applied_us=APPLIED,
+                        end_us=APPLIED + 1_950_000, band_half_width=9.0,
+                        final_start_us=APPLIED + 1_000_000)
+    assert not est.ok and est.value is None
+    assert est.reason.startswith("the final value cannot be fitted")
+
+
+def test_unconverged_windows_at_the_end_mean_not_settled() -> None:
+    late = APPLIED + 1_850_000
+    truth = SyntheticForce(amplitude=Step(800.0, -800.0, late, REVERSAL_TAU_S),
+                           phase_deg=constant(0.0), noise_rms_n=8.0, duration_s=5.0)
+    est = settling_time(_phase_fits(truth, APPLIED + 2_000_000), "phase", applied_us=APPLIED,
+                        end_us=APPLIED + 1_950_000, band_half_width=9.0, band_center=0.0)
+    assert est.ok and est.details["settled"] == 0.0
+    assert "did not settle" in est.reason and "did not converge" in est.reason

@@ -31,6 +31,9 @@ def test_default_spec_encodes_table4() -> None:
     assert SPEC.measurement("frequency_accuracy", "frequency_error").limit.high == 0.1
     assert SPEC.measurement("amplitude_step", "amplitude_error").limit.high == 5.0
     assert SPEC.measurement("phase_step", "phase_error").limit.high == 9.0  # 5 % of 180 deg
+    band = SPEC.procedure("frequency_accuracy")
+    assert band.measurement("amplitude_error").limit.high == 5.0  # 5 % of the command
+    assert band.measurement("phase_error").limit.low == -9.0
     assert SPEC.procedure("amplitude_step").parameter("step_n") == 300.0
     assert SPEC.procedure("frequency_accuracy").parameter("frequencies_hz") == (
         19.0, 20.0, 21.5, 22.0, 23.0)

@@ -54,14 +54,18 @@ class Rig:
 def rig(model: DriveModel, *, clock: str = "lockstep",
         link_defects: LinkDefects | None = None,
         client_kwargs: dict[str, Any] | None = None,
-        client_class: type[DriveClient] = DriveClient) -> Iterator[Rig]:
+        client_class: type[DriveClient] = DriveClient,
+        start_node: bool = True) -> Iterator[Rig]:
+    """``start_node=False``: the caller starts ``rig.node`` (e.g. after attaching a recorder,
+    so that every frame the drive sends is recorded)."""
     channel = f"reliability-{uuid.uuid4().hex}"
     buses = [can.Bus(interface="virtual", channel=channel) for _ in range(3)]
     node = VirtualActuatorNode(buses[0], model, clock=clock,  # type: ignore[arg-type]
                                link_defects=link_defects or LinkDefects())
     client = client_class(buses[1], clock=clock, **(client_kwargs or {}))  # type: ignore[arg-type]
     try:
-        node.start()
+        if start_node:
+            node.start()
         client.start()
         yield Rig(channel, node, client, buses[2])
     finally:
@@ -234,3 +238,36 @@ def wait_for_line(proc: subprocess.Popen[str], needle: str, timeout_s: float,
 def only(paths: list[Path]) -> Path:
     assert len(paths) == 1, paths
     return paths[0]
+
+
+class InjectingRunner(DriveClient):
+    """A DriveClient that calls planned actions once drive time passes their times.
+
+    In lockstep the drive is idle whenever ``advance_until`` returns, so frames an
+    action injects reach the client in a known order (before the next grant's frames).
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.plan: list[tuple[int, Callable[[], None]]] = []
+
+    def advance_until(self, drive_time_us: int, *, allow_fault: bool = False) -> int:
+        now = super().advance_until(drive_time_us, allow_fault=allow_fault)
+        self.plan.sort(key=lambda item: item[0])
+        while self.plan and self.plan[0][0] <= now:
+            _, action = self.plan.pop(0)
+            action()
+        return now
+
+
+def drain(rig_: Rig, timeout_s: float = 5.0) -> dict[str, int]:
+    """Stop the drive node and wait until the client has received every frame it sent."""
+    rig_.node.stop()
+    sent = dict(rig_.node.frames_sent)
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        per = rig_.client.stats.per_message
+        if all(sum(per.get(name, {}).values()) >= n for name, n in sent.items()):
+            break
+        time.sleep(0.02)
+    return sent

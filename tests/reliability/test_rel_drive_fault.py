@@ -15,11 +15,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from rel_support import bench_run, control_frames, only, serve_socketcand
+from rel_support import acks_of, bench_run, control_frames, only, serve_socketcand
 
 from bench.exit_codes import ExitCode
 from bench.recording.reader import Recording
-from drivers.protocol import ControlRequest, DriveState, FaultBit
+from drivers.protocol import CommandResult, ControlRequest, DriveState, FaultBit
 
 
 def finished(proc_out: tuple[str, str], returncode: int) -> str:
@@ -55,7 +55,7 @@ def test_drive_fault_mid_procedure_stops_safely_with_the_fault_named(tmp_path: P
                      "--virtual-set", "defects.stuck_encoder_side=1",
                      "--virtual-set", "defects.stuck_encoder_from_s=3.5")
     err = finished(proc.communicate(timeout=120), proc.returncode)
-    assert "DriveFault" in err and "encoder" in err
+    assert "DriveFault" in err and "encoder" in err, err
     rec = check_safe_stop(tmp_path, ("DriveFault", "encoder"))
     with rec:
         status = rec.signals("DriveStatus")
@@ -72,8 +72,8 @@ def test_drive_refusing_a_command_stops_safely_with_its_reason(tmp_path: Path) -
                          "--bus-kwarg", "host=127.0.0.1", "--bus-kwarg", f"port={served.port}",
                          "--clock", "lockstep", "--procedure", "phase_step")
         err = finished(proc.communicate(timeout=120), proc.returncode)
-    assert "AMPLITUDE_OUT_OF_RANGE" in err
+    assert "AMPLITUDE_OUT_OF_RANGE" in err, err
     rec = check_safe_stop(tmp_path, ("refused", "AMPLITUDE_OUT_OF_RANGE"))
     with rec:
-        status = rec.signals("DriveStatus")
-        assert int(status["State"][-1]) in (DriveState.DISABLED, DriveState.STOPPING)
+        disable = [c for c in control_frames(rec) if c.request == ControlRequest.DISABLE][-1]
+        assert CommandResult.APPLIED in acks_of(rec, disable.sequence)

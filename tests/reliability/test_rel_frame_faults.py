@@ -62,7 +62,7 @@ def marked_force(client: InjectingClient, counter_ahead: int = 1) -> bytearray:
     return bytearray(CODEC.encode(FORCE, {"DriveTime": t, "Force": MARK_FORCE_N}, counter))
 
 
-def send(client: InjectingClient, arbitration_id: int, data: bytes, *,
+def send(client: InjectingClient, arbitration_id: int, data: bytes | bytearray, *,
          extended: bool = False) -> None:
     client.injector.send(can.Message(arbitration_id=arbitration_id, data=bytes(data),
                                      is_extended_id=extended))
@@ -187,7 +187,8 @@ def test_a_burst_of_bad_frames_in_a_span_turns_its_measurements_into_error(
         tmp_path: Path) -> None:
     path = tmp_path / "burst.mcap"
     burst_at = STEP_US + 1_500_000  # inside settling [0, 2] s and steady state [1, 2] s
-    plan = [(burst_at + 100_000 * (i // 5), bad_crc) for i in range(10)]
+    plan: list[tuple[int, Injection]] = [(burst_at + 100_000 * (i // 5), bad_crc)
+                                         for i in range(10)]
     client = record(path, plan)
     assert client.stats.bad_crc == 10
     scored = score_recording(path, load_spec())

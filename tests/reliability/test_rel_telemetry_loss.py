@@ -14,18 +14,29 @@ In each case the recording holds every sample up to the loss, without gaps.
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import pytest
-from rel_support import FrameTap, rig, run_procedures, serve_socketcand
+from rel_support import (
+    FrameTap,
+    bench_run,
+    control_frames,
+    only,
+    rig,
+    run_procedures,
+    serve_socketcand,
+)
 
+from bench.exit_codes import ExitCode
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
 from drivers.client import DriveClient
 from drivers.errors import DriverError, TelemetryTimeout
+from drivers.protocol import ControlRequest
 from procedures.registry import get_procedure
 from procedures.results import Outcome
 from procedures.scoring import score_recording
@@ -133,3 +144,26 @@ def test_killed_virtual_hw_process_is_detected_across_processes(tmp_path: Path) 
     t = force_times(path)
     assert t[-1] >= start_us + 400_000  # it ran ~0.5 s after the command
     assert np.all(np.diff(t) == 1_000), "TCP loses nothing: contiguous up to the kill"
+
+
+def test_bench_run_with_a_silent_drive_stops_safely_and_reports_error(tmp_path: Path) -> None:
+    """`bench run`: the drive goes silent at 3.5 s: abort, disable frame sent, ERROR."""
+    proc = bench_run(tmp_path, "--procedure", "phase_step",
+                     "--virtual-set", "defects.stop_answering_at_s=3.5")
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == ExitCode.ERROR, err
+    assert "TelemetryTimeout: no telemetry from the drive for 0.5 s" in err
+    assert "could not disable the drive" in err  # it is silent: no acknowledgement
+    path = only(sorted(tmp_path.glob("*.mcap")))
+    with Recording.open(path) as rec:
+        assert not rec.truncated
+        abort = rec.events("abort")[0]
+        disables = [c for c in control_frames(rec) if c.request == ControlRequest.DISABLE]
+        assert disables and disables[0].log_time_s * 1e9 >= abort.log_time_ns - 1e6
+        # detection: the abort is logged within the timeout (+ poll) after the last frame
+        last_rx = max(m.timestamp for m in rec.frames() if m.is_rx)
+        assert 0 < abort.log_time_ns / 1e9 - last_rx <= 0.5 + DETECTION_BOUND_S
+        t = rec.signals("TelemetryForce").drive_time_us
+        assert t[-1] == 3_499_000 and np.all(np.diff(t) == 1_000)
+    report = json.loads(only(sorted(tmp_path.glob("*.json"))).read_text())
+    assert report["outcome"] == "ERROR" and "TelemetryTimeout" in report["reason"]

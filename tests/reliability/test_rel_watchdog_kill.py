@@ -18,7 +18,6 @@ is the firmware supervisor's (watchdog 250 ms, then the force ramp), not the phy
 from __future__ import annotations
 
 import signal
-import subprocess
 import threading
 import time
 from pathlib import Path

@@ -1,0 +1,301 @@
+"""One run of a campaign (one repeat): drive and record, then score and report.
+
+See :mod:`bench.campaign` for the sequence; :class:`CampaignRun` is its per-run
+part, :func:`wait_for_drive` the patient first contact with a drive.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from bench import __version__
+from bench.campaign import (
+    FIRST_CONTACT_TIMEOUT_S,
+    SAFE_STATE_WAIT_US,
+    SPEC_MEDIA_TYPE,
+    START_TIME_US,
+    AbortGuard,
+    CampaignSettings,
+    RunAborted,
+    RunResult,
+    recording_name,
+    unique_recording_path,
+)
+from bench.campaign_progress import CampaignProgress
+from bench.campaign_target import TargetSession
+from bench.run_record import RunRecord
+from drivers.protocol import BenchState, DriveState
+
+_SAFE_STATES = (DriveState.DISABLED, DriveState.FAULT)
+
+
+def wait_for_drive(client: Any, timeout_s: float = FIRST_CONTACT_TIMEOUT_S,
+                   on_wait: Any = None, check: Any = None) -> int:
+    """Advance until the drive's time is known (its first telemetry); returns the drive time.
+
+    Retries the client's ``advance_until`` (which gives up after its short telemetry
+    timeout) until ``timeout_s`` of wall time have passed; ``on_wait()`` is called
+    once when the first attempt times out, ``check()`` before every attempt.
+    """
+    from drivers.errors import TelemetryTimeout
+
+    deadline = time.monotonic() + timeout_s
+    told = False
+    while True:
+        if check is not None:
+            check()
+        try:
+            return int(client.advance_until(client.drive_time_us + START_TIME_US))
+        except TelemetryTimeout as exc:
+            if time.monotonic() >= deadline:
+                raise TelemetryTimeout(
+                    f"no telemetry from the drive within {timeout_s:g} s of starting "
+                    f"({exc})") from None
+            if not told and on_wait is not None:
+                on_wait()
+                told = True
+
+
+
+class CampaignRun:
+    """One run of the campaign (one repeat)."""
+
+    def __init__(self, settings: CampaignSettings, spec: Any, procedures: Sequence[Any],
+                 formats: Sequence[str], session: TargetSession, index: int,
+                 progress: CampaignProgress, guard: AbortGuard) -> None:
+        self.settings = settings
+        self.spec = spec
+        self.procedures = tuple(procedures)
+        self.formats = tuple(formats)
+        self.session = session
+        self.index = index
+        self.progress = progress
+        self.guard = guard
+        self.procedure = ""
+        self.step = "start"
+        self.fraction = 0.0
+
+    def execute(self) -> RunResult:
+        from drivers.client import DriveClient
+
+        s = self.session
+        client = DriveClient(s.bus, clock=s.clock, limits=s.limits,  # type: ignore[arg-type]
+                             progress=self._client_progress)
+        self._recorder: Any = None
+        self._path: Path | None = None
+        self._identity: Any = None
+        self._dut_written = False
+        error = ""
+        aborted = False
+        try:
+            client.start()
+            self.progress.attach_client(client)
+            wait_for_drive(client, on_wait=lambda: self.progress.message(
+                f"bench run: waiting for the drive on the {s.description} ..."),
+                check=self.guard.check)
+            identity = client.identity()
+            self._open_recording(client, identity)
+            self._drive(client, self._recorder)
+        except RunAborted as exc:
+            aborted, error = True, exc.reason
+        except KeyboardInterrupt:
+            self.guard.requested = self.guard.requested or "interrupted (KeyboardInterrupt)"
+            aborted, error = True, self.guard.requested
+        except Exception as exc:
+            if self._recorder is None:  # nothing recorded yet: a plain error of the command
+                with self.guard.shielded():
+                    client.close()
+                    self.progress.attach_client(None)
+                raise
+            error = f"{type(exc).__name__}: {exc}"
+        with self.guard.shielded():
+            recorder = self._recorder
+            try:
+                if recorder is not None and self._path is not None:
+                    self._stop_safely(client, recorder, error, aborted)
+            finally:
+                client.close()
+                self.progress.attach_client(None)
+                if recorder is not None:
+                    recorder.finish()
+            if recorder is None or self._path is None:  # aborted before anything was recorded
+                raise RunAborted(error or "aborted")
+            return self._score_and_report(self._path, aborted, error)
+
+    # -- driving -----------------------------------------------------------------
+    def _open_recording(self, client: Any, identity: Any) -> None:
+        from bench.recording.writer import Recorder
+
+        st = self.settings
+        started = datetime.now(UTC)
+        self.started_utc = started
+        dut = st.dut_serial or (st.station.dut_serial if st.station else None) \
+            or f"sn{identity.serial_number}"
+        self.dut_serial = dut
+        directory = Path(st.out_dir)
+        directory.mkdir(parents=True, exist_ok=True)
+        name = recording_name(started, dut, st.strategy, self.index)
+        path = unique_recording_path(directory, name)
+        self.progress.run_started(self.index, st.repeat, str(path), self.session.description)
+        recorder = Recorder(path)
+        self._recorder = recorder
+        client.add_listener(recorder)
+        self._identity = identity
+        self._write_metadata(recorder, identity, started)
+        self._path = path
+
+    def _write_metadata(self, recorder: Any, identity: Any, started: datetime) -> None:
+        st, s, spec = self.settings, self.session, self.spec
+        station = st.station
+        operator = st.operator or (station.operator if station else None) or ""
+        recorder.add_metadata("bench", {"version": __version__,
+                                        "command_line": st.command_line})
+        recorder.add_metadata("station", {
+            "id": station.station_id if station else "",
+            "operator": operator,
+            "source": station.source if station else "",
+            "target": s.description,
+        })
+        recorder.add_metadata("run", {
+            "clock_mode": s.clock,
+            "repeat_index": self.index,
+            "repeat_count": st.repeat,
+            "procedures": json.dumps([p.name for p in self.procedures]),
+            "start_utc": started.isoformat(timespec="microseconds").replace("+00:00", "Z"),
+            "virtual": "true" if s.virtual else "false",
+            "limits": json.dumps({"frequency_min_hz": s.limits.frequency_min_hz,
+                                  "frequency_max_hz": s.limits.frequency_max_hz,
+                                  "eccentric_moment_kg_m": s.limits.eccentric_moment_kg_m}),
+        })
+        recorder.add_metadata("spec", {"path": spec.path, "hash": spec.hash,
+                                       "overrides": json.dumps(dict(spec.overrides))})
+        if s.virtual:
+            recorder.add_metadata("virtual_actuator", dict(s.metadata))
+        spec_file = Path(spec.path)
+        if spec_file.is_file():
+            recorder.attach(f"spec/{spec_file.name}", spec_file.read_bytes(), SPEC_MEDIA_TYPE)
+        for item in s.attachments:
+            recorder.attach(item.name, item.data, item.media_type)
+
+    def _write_dut(self, recorder: Any, identity: Any) -> None:
+        """The ``dut`` record, once: the identity the drive gives with the strategy selected."""
+        if self._dut_written:
+            return
+        self._dut_written = True
+        st = self.settings
+        major, minor, patch = identity.firmware_version
+        recorder.add_metadata("dut", {
+            "serial": self.dut_serial,
+            "identity": identity.version_string,
+            "firmware_version": f"{major}.{minor}.{patch}",
+            "protocol_version": ".".join(str(v) for v in identity.protocol_version),
+            "serial_number": identity.serial_number,
+            "build_hash": f"{identity.build_hash:08x}",
+            "strategy": st.strategy.label,
+        })
+
+    def _drive(self, client: Any, recorder: Any) -> None:
+        from procedures.procedure import ProcedureContext
+
+        st = self.settings
+        client.bench_state = BenchState.RUNNING
+        recorder.event("run_start", drive_time_us=client.drive_time_us,
+                       procedures=[p.name for p in self.procedures], strategy=st.strategy.label,
+                       repeat_index=self.index, clock=self.session.clock)
+        self._control(client, recorder, "select_strategy",
+                      lambda: client.select_strategy(st.strategy))
+        # asked again: the identity names the strategy the firmware now runs
+        self._identity = client.identity()
+        self._write_dut(recorder, self._identity)
+        self._control(client, recorder, "enable", client.enable)
+        ctx = ProcedureContext(client=client, event=recorder.event, spec=self.spec,
+                               progress=self._procedure_progress)
+        for position, procedure in enumerate(self.procedures, start=1):
+            self.procedure, self.step, self.fraction = procedure.name, "start", 0.0
+            self.progress.procedure_started(procedure.name, position, len(self.procedures))
+            self.guard.check()
+            procedure.run(ctx)
+
+    def _control(self, client: Any, recorder: Any, request: str, action: Any) -> Any:
+        recorder.event("command_sent", drive_time_us=client.drive_time_us, command="control",
+                       request=request, purpose=request)
+        ack = action()
+        recorder.event("command_ack", drive_time_us=int(ack.applied_time_us),
+                       sequence=int(ack.sequence), command_kind=int(ack.kind),
+                       result=int(ack.result), applied_time_us=int(ack.applied_time_us),
+                       purpose=request)
+        return ack
+
+    def _stop_safely(self, client: Any, recorder: Any, error: str, aborted: bool) -> None:
+        """Disable the drive (at once when aborting), record abort/run_end."""
+        from drivers.errors import DriverError
+
+        if self._identity is not None:
+            self._write_dut(recorder, self._identity)
+        if aborted or error:
+            client.bench_state = BenchState.ABORTING
+            recorder.event("abort", drive_time_us=client.drive_time_us,
+                           procedure=self.procedure, reason=error or "aborted")
+            self.progress.message(f"bench run: stopping ({error or 'aborted'}); "
+                                  "disabling the drive")
+        disabled = False
+        try:
+            self._control(client, recorder, "disable", client.disable)
+            disabled = True
+        except DriverError as exc:
+            recorder.event("note", drive_time_us=client.drive_time_us,
+                           text=f"disable failed: {exc}")
+            self.progress.message(f"bench run: warning: could not disable the drive: {exc}")
+        if disabled and not aborted:
+            self._wait_for_safe_state(client)
+        client.bench_state = BenchState.IDLE if not (aborted or error) else BenchState.ABORTING
+        recorder.event("run_end", drive_time_us=client.drive_time_us,
+                       completed=not (aborted or error), aborted=aborted, reason=error)
+
+    def _wait_for_safe_state(self, client: Any) -> None:
+        from drivers.errors import DriverError
+
+        deadline = client.drive_time_us + SAFE_STATE_WAIT_US
+        try:
+            while client.drive_time_us < deadline:
+                status = client.status
+                if status is not None and status.state in _SAFE_STATES:
+                    return
+                client.advance_until(client.drive_time_us + START_TIME_US, allow_fault=True)
+        except DriverError:
+            return  # already disabled; the recording shows what the drive did
+
+    # -- scoring and reports ----------------------------------------------------------
+    def _score_and_report(self, path: Path, aborted: bool, error: str) -> RunResult:
+        from bench.recording import Recording
+        from bench.reports import write_reports
+        from procedures.scoring import score_recording
+
+        started = time.monotonic()
+        with Recording.open(path) as recording:
+            scored = score_recording(recording, self.spec)
+            record = RunRecord.from_recording(path, scored, repeat_index=self.index,
+                                              recording=recording)
+            written = write_reports(self.formats, record, recording, path.parent)
+        self.progress.run_finished(
+            self.index, self.settings.repeat,
+            f"{record.outcome.value} (scored and reported in {time.monotonic() - started:.1f} s)",
+            str(path))
+        return RunResult(record=record, recording_path=path, report_paths=tuple(written),
+                         aborted=aborted, error=error)
+
+    # -- progress ----------------------------------------------------------------------
+    def _procedure_progress(self, item: Any) -> None:
+        self.procedure, self.step, self.fraction = item.procedure, item.step, item.fraction
+        self.progress.update(item.procedure, item.step, int(item.drive_time_us), item.fraction)
+        self.guard.check()
+
+    def _client_progress(self, drive_time_us: int, amplitude: float | None) -> None:
+        self.progress.update(self.procedure or "start", self.step, int(drive_time_us),
+                             self.fraction)
+        self.guard.check()
