@@ -20,11 +20,38 @@ def is_recording(path: str | Path) -> bool:
     return Path(path).suffix.lower() == ".mcap"
 
 
-def load_spec_for(spec_path: str | Path | None) -> Any:
-    """The spec to score with: ``spec_path``, else the project's default (Table 4)."""
+SPEC_ATTACHMENT_PREFIX = "spec/"  # bench/campaign_run.py attaches the spec file under it
+
+
+def load_spec_for(spec_path: str | Path | None, recording: str | Path | None = None) -> Any:
+    """The spec to score with: ``spec_path``; else the spec attached to ``recording``
+    (with the station overrides the run applied), so re-scoring gives the run's
+    results; else the project's default (Table 4)."""
     from procedures.spec import load_spec
 
-    return load_spec(spec_path)
+    if spec_path is not None or recording is None or not is_recording(recording):
+        return load_spec(spec_path)
+    attached = spec_of_recording(recording)
+    return attached if attached is not None else load_spec(None)
+
+
+def spec_of_recording(path: str | Path) -> Any | None:
+    """The spec a recording was made with (its attachment), or None if it has none."""
+    import json
+
+    from bench.recording import Recording
+    from procedures.spec import apply_overrides, load_spec_bytes
+
+    _check_readable(path)
+    with Recording.open(path) as recording:
+        attachments = dict(recording.attachments)
+        overrides_text = recording.metadata.get("spec", {}).get("overrides", "")
+    for name, data in attachments.items():
+        if name.startswith(SPEC_ATTACHMENT_PREFIX):
+            spec = load_spec_bytes(data, source=f"{path} (attached {name})")
+            overrides = json.loads(overrides_text) if overrides_text else {}
+            return apply_overrides(spec, overrides) if overrides else spec
+    return None
 
 
 def score_to_record(path: str | Path, spec: Any, spec_path: str | Path | None = None

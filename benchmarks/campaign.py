@@ -67,6 +67,8 @@ def main() -> None:
                         help="procedure to run (repeatable; default: the full campaign)")
     parser.add_argument("--strategy", default="cross-coupled",
                         choices=[s.label for s in Strategy])
+    parser.add_argument("--lockstep-only", action="store_true",
+                        help="run only the lockstep campaign (for profiling the lockstep path)")
     args = parser.parse_args()
     procedures = tuple(args.procedure)
     strategy = Strategy.from_label(args.strategy)
@@ -74,6 +76,12 @@ def main() -> None:
         root = Path(tmp)
         timed_campaign("lockstep", ("minimum_force",), strategy, root / "warmup")
         lock = timed_campaign("lockstep", procedures, strategy, root / "lockstep")
+        if args.lockstep_only:
+            print(f"lockstep: wall {lock.wall_s:.2f} s, drive phase {lock.drive_phase_s:.2f} s, "
+                  f"drive time {lock.drive_time_s:.2f} s "
+                  f"({lock.drive_time_s / lock.drive_phase_s:.1f}x faster than realtime), "
+                  f"{lock.outcome}")
+            return
         real = timed_campaign("realtime", procedures, strategy, root / "realtime")
     print(f"campaign: {', '.join(procedures) or 'full Table 4 campaign'} "
           f"({strategy.label}, embedded virtual actuator)")

@@ -23,7 +23,15 @@ import cantools
 import numpy as np
 import numpy.typing as npt
 
-from drivers.e2e import CounterTracker, FrameCheck, FrameStats, crc8, crc8_rows
+from drivers.e2e import (
+    ROW_CHECKS,
+    CounterTracker,
+    FrameCheck,
+    FrameStats,
+    check_counter_rows,
+    crc8,
+    crc8_rows,
+)
 from drivers.errors import ProtocolError
 
 CRC_SIGNAL = "CRC"
@@ -72,6 +80,22 @@ class SignalLayout:
     @property
     def integral(self) -> bool:
         return self.scale == 1 and self.offset == 0
+
+
+@dataclass(frozen=True)
+class ReceivedRows:
+    """Many received frames of one message after the E2E check (:meth:`Receiver.receive_rows`).
+
+    ``columns`` hold every row's decoded values (aligned with the rows); only rows
+    where ``usable`` is true may be used: the others were refused (bad CRC, repeated,
+    out of order) and are counted in the receiver's stats.
+    """
+
+    name: str
+    frame_id: int
+    usable: npt.NDArray[np.bool_]
+    lost_before: npt.NDArray[np.int64]
+    columns: Mapping[str, npt.NDArray[Any]]
 
 
 @dataclass(frozen=True)
@@ -324,16 +348,52 @@ class Receiver:
         return ReceivedFrame(name=name, frame_id=frame_id, timestamp=float(msg.timestamp),
                              check=check, lost_before=lost, signals=signals, data=data)
 
+    def receive_rows(self, frame_id: int, rows: npt.NDArray[np.uint8]) -> ReceivedRows:
+        """:meth:`receive` for ``(n, dlc)`` frames of one message, in arrival order, at once.
+
+        The rows must be standard-ID frames of a DBC message with its exact length
+        (frames that are not go through :meth:`receive`). CRC, counters and stats are
+        identical to receiving the frames one by one; values come from
+        :meth:`Codec.decode_rows` (the same arithmetic as the scalar decode).
+        """
+        message = self.codec.message_by_id(frame_id)
+        if message is None:
+            raise ProtocolError(f"expected a frame ID of the DBC, but got 0x{frame_id:03X}")
+        name = message.name
+        columns, crc_ok = self.codec.decode_rows(name, rows)
+        n = int(crc_ok.shape[0])
+        usable = np.zeros(n, dtype=bool)
+        lost = np.zeros(n, dtype=np.int64)
+        good = np.flatnonzero(crc_ok)
+        tracker = self._trackers.setdefault(frame_id, CounterTracker())
+        codes, good_lost = check_counter_rows(tracker, columns["Counter"][good])
+        usable[good] = codes <= 1  # OK or LOST_BEFORE
+        lost[good] = good_lost
+        counts = np.bincount(codes, minlength=len(ROW_CHECKS))
+        self._count_many(name, {
+            "ok": int(counts[0] + counts[1]), "repeated": int(counts[2]),
+            "out_of_order": int(counts[3]), "bad_crc": n - int(good.shape[0]),
+        }, int(good_lost.sum()))
+        return ReceivedRows(name=name, frame_id=frame_id, usable=usable, lost_before=lost,
+                            columns=columns)
+
     def _count(self, name: str, check: FrameCheck, lost: int) -> None:
+        self._count_many(name, {_STAT_KEYS[check]: 1}, lost)
+
+    def _count_many(self, name: str, counts: Mapping[str, int], lost: int) -> None:
         stats = self.stats
         per = stats.per_message.setdefault(name, {})
-        key = {
-            FrameCheck.OK: "ok", FrameCheck.LOST_BEFORE: "ok", FrameCheck.REPEATED: "repeated",
-            FrameCheck.OUT_OF_ORDER: "out_of_order", FrameCheck.BAD_CRC: "bad_crc",
-            FrameCheck.WRONG_LENGTH: "wrong_length", FrameCheck.UNKNOWN_ID: "unknown_id",
-        }[check]
-        setattr(stats, key, getattr(stats, key) + 1)
-        per[key] = per.get(key, 0) + 1
+        for key, count in counts.items():
+            if count:
+                setattr(stats, key, getattr(stats, key) + count)
+                per[key] = per.get(key, 0) + count
         if lost:
             stats.lost += lost
             per["lost"] = per.get("lost", 0) + lost
+
+
+_STAT_KEYS = {
+    FrameCheck.OK: "ok", FrameCheck.LOST_BEFORE: "ok", FrameCheck.REPEATED: "repeated",
+    FrameCheck.OUT_OF_ORDER: "out_of_order", FrameCheck.BAD_CRC: "bad_crc",
+    FrameCheck.WRONG_LENGTH: "wrong_length", FrameCheck.UNKNOWN_ID: "unknown_id",
+}

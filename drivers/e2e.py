@@ -153,3 +153,49 @@ class CounterTracker:
             return FrameCheck.LOST_BEFORE, lost
         self.candidate = counter
         return FrameCheck.OUT_OF_ORDER, 0
+
+
+# -- vectorised counter checks (many frames of one stream at once) -------------------------
+ROW_CHECKS: tuple[FrameCheck, ...] = (
+    FrameCheck.OK, FrameCheck.LOST_BEFORE, FrameCheck.REPEATED, FrameCheck.OUT_OF_ORDER,
+)
+_ROW_CODE = {check: code for code, check in enumerate(ROW_CHECKS)}
+
+
+def check_counter_rows(
+    tracker: CounterTracker, counters: npt.ArrayLike
+) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
+    """:meth:`CounterTracker.check` over many frames of one stream, in arrival order.
+
+    Returns ``(codes, lost)``: per frame the index of its outcome in :data:`ROW_CHECKS`
+    and the frames lost before it; ``tracker`` ends in the state the scalar checks
+    would leave it in. Runs of in-order frames (counter delta 1 from the last accepted
+    frame) are accepted in one numpy step; each frame that breaks such a run goes
+    through the scalar :meth:`CounterTracker.check`, so the outcomes are identical to
+    checking the frames one at a time.
+    """
+    values = np.asarray(counters, dtype=np.int64) % COUNTER_MODULO
+    n = int(values.shape[0])
+    codes = np.zeros(n, dtype=np.int8)
+    lost = np.zeros(n, dtype=np.int64)
+    i = 0
+    while i < n:
+        if tracker.last is None:  # first frame of the stream: accepted as it is
+            tracker.last = int(values[i])
+            i += 1
+            continue
+        run = values[i:]
+        previous = np.empty_like(run)
+        previous[0] = tracker.last
+        previous[1:] = run[:-1]
+        broken = np.flatnonzero((run - previous) % COUNTER_MODULO != 1)
+        end = i + (int(broken[0]) if broken.size else run.shape[0])
+        if end > i:  # frames i..end-1 follow each other: all OK
+            tracker.last = int(values[end - 1])
+            tracker.candidate = None
+        if end < n:
+            check, count = tracker.check(int(values[end]))
+            codes[end] = _ROW_CODE[check]
+            lost[end] = count
+        i = end + 1
+    return codes, lost

@@ -71,11 +71,16 @@ def load_spec(path: str | Path | None = None) -> Spec:
         raw = file.read_bytes()
     except OSError as exc:
         raise SpecError(f"cannot read spec file {file}: {exc.strerror or exc}") from exc
+    return load_spec_bytes(raw, source=str(file))
+
+
+def load_spec_bytes(raw: bytes, *, source: str) -> Spec:
+    """Validate a spec from the bytes of its file (e.g. the one attached to a recording)."""
     try:
         data = tomllib.loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise SpecError(f"spec file {file} is not valid TOML: {exc}") from exc
-    return parse_spec(data, path=str(file), file_hash=hashlib.sha256(raw).hexdigest())
+        raise SpecError(f"spec file {source} is not valid TOML: {exc}") from exc
+    return parse_spec(data, path=source, file_hash=hashlib.sha256(raw).hexdigest())
 
 
 def apply_overrides(spec: Spec, overrides: Mapping[str, float]) -> Spec:

@@ -118,9 +118,11 @@ def _stop_on_signals(stop: threading.Event) -> Iterator[None]:
 @click.option("--socketcand", "socketcand", default=None, metavar="HOST:PORT",
               help="Serve across processes as a socketcand server (port 0: any free port) "
                    "instead of opening a bus.")
-@click.option("--clock", type=click.Choice(["lockstep", "realtime"]), default="lockstep",
-              show_default=True, help="lockstep: drive time advances on TimeGrant only; "
-                                      "realtime: paced to the wall clock.")
+@click.option("--clock", type=click.Choice(["lockstep", "realtime"]), default="realtime",
+              show_default=True, help="realtime: paced to the wall clock, as hardware is (what "
+                                      "`bench run` on a bus expects by default); lockstep: "
+                                      "drive time advances on TimeGrant only (then run "
+                                      "`bench run --clock lockstep`).")
 @click.option("--model", "model_kind", type=click.Choice(sorted(MODEL_BUILDERS)),
               default="physics", show_default=True,
               help="physics: the full dual-motor model; ideal: loads follow the references.")

@@ -10,8 +10,21 @@ import click
 @click.command("inspect")
 @click.argument("log", type=click.Path(path_type=Path, dir_okay=False))
 def command(log: Path) -> None:
-    """Show duration, channels, DUT identity, procedures with verdicts and frame errors."""
-    from bench.recording.inspection import summarize
+    """Show duration, channels, DUT identity, procedures with verdicts and frame errors.
 
-    for line in summarize(log):
+    Verdicts are scored now with the spec attached to the recording (as `bench score`
+    does) unless the recording holds verdict events of its own.
+    """
+    from bench.cli import project_errors
+    from bench.recording.inspection import summarize
+    from bench.scored_recording import load_spec_for
+    from procedures.scoring import score_recording
+
+    scored: dict[str, str] = {}
+    try:
+        result = score_recording(log, load_spec_for(None, log))
+        scored = {p.name: f"{p.outcome.value} (scored now)" for p in result.procedures}
+    except project_errors():
+        pass  # summarize() below reports what is wrong with the file
+    for line in summarize(log, scored):
         click.echo(line)

@@ -12,7 +12,8 @@ import click
 @click.option("--format", "-f", "formats", default="terminal", show_default=True,
               help="Comma-separated report formats: terminal, json, junit, html, md.")
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Spec file to score against (default: the Table 4 spec).")
+              default=None, help="Spec file to score against (default: the spec attached to "
+                                   "the recording, else the Table 4 spec).")
 @click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Directory for report files (default: beside LOG).")
 def command(log: Path, formats: str, spec_path: Path | None, out_dir: Path | None) -> None:
@@ -27,7 +28,7 @@ def command(log: Path, formats: str, spec_path: Path | None, out_dir: Path | Non
     from procedures.results import Outcome
 
     names = parse_formats(formats)
-    spec = load_spec_for(spec_path) if is_recording(log) else None
+    spec = load_spec_for(spec_path, log) if is_recording(log) else None
     record = read_run(log, spec, spec_path)
     recording = None
     if "html" in names and is_recording(log):

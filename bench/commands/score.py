@@ -10,7 +10,8 @@ import click
 @click.command("score")
 @click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Spec file to score against (default: the Table 4 spec).")
+              default=None, help="Spec file to score against (default: the spec attached "
+                                 "to the recording, else the Table 4 spec).")
 @click.option("--json", "as_json", is_flag=True,
               help="Print the run record as JSON instead of the table.")
 def command(log: Path, spec_path: Path | None, as_json: bool) -> None:
@@ -32,7 +33,7 @@ def command(log: Path, spec_path: Path | None, as_json: bool) -> None:
 
     if not is_recording(log):
         raise UsageError(f"{log}: expected an MCAP recording (.mcap), but got {log.suffix!r}")
-    spec = load_spec_for(spec_path)
+    spec = load_spec_for(spec_path, log)
     record = score_to_record(log, spec, spec_path)
     if as_json:
         click.echo(record.to_json())

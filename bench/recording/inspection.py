@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +22,9 @@ def procedure_name(fields: dict[str, object] | object) -> str | None:
     return None
 
 
-def summarize(path: Path) -> list[str]:
+def summarize(path: Path, scored: Mapping[str, str] | None = None) -> list[str]:
+    """The lines of ``bench inspect``; ``scored`` maps procedure names to verdicts
+    computed now, shown where the recording holds no verdict event of its own."""
     with Recording.open(path) as rec:
         lines = [f"recording: {path} ({path.stat().st_size} bytes)"]
         lines.append(f"duration: {rec.duration_s:.3f} s, frames: {rec.frame_count}, "
@@ -44,7 +47,7 @@ def summarize(path: Path) -> list[str]:
                 lines.append(f"  {ch.topic:<36} {ch.message_count:>9} msgs "
                              f"{ch.rate_hz:>10.1f} /s")
         lines.append("procedures:")
-        lines.extend(_procedures(rec) or ["  (none)"])
+        lines.extend(_procedures(rec, scored or {}) or ["  (none)"])
         lines.append("frames (E2E):")
         for direction, stats in rec.frame_stats.items():
             s = stats.as_dict()
@@ -77,7 +80,7 @@ def _identity(rec: Recording) -> list[str]:
     return out or ["  (unknown: no DUT metadata and no Identity frames)"]
 
 
-def _procedures(rec: Recording) -> list[str]:
+def _procedures(rec: Recording, scored: Mapping[str, str]) -> list[str]:
     rows: dict[str, list[str]] = {}
     order: list[str] = []
     for event in rec.events():
@@ -98,4 +101,5 @@ def _procedures(rec: Recording) -> list[str]:
             if key not in rows:
                 order.append(key)
             rows.setdefault(key, []).append(f"ABORTED ({event.fields.get(ev.FIELD_REASON, '')})")
-    return [f"  {name:<32} {', '.join(rows[name]) or 'no verdict'}" for name in order]
+    return [f"  {name:<32} {', '.join(rows[name]) or scored.get(name, 'no verdict')}"
+            for name in order]

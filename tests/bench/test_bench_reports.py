@@ -81,7 +81,8 @@ def test_terminal_has_every_measurement_aligned_and_plain() -> None:
         assert row[verdict_column:].startswith(verdict), row
     assert any("frequency_accuracy" in r and "aborted" in r for r in rows)
     assert "<= 0.5 s" in text and "±0.01" in text and "5.3 %" in text
-    assert lines[-1].startswith("ERROR: 1 passed, 1 failed, 1 inconclusive, 1 errors, 1 informational")
+    assert lines[-1].startswith(
+        "ERROR: 1 passed, 1 failed, 1 inconclusive, 1 errors, 1 informational")
 
 
 def test_terminal_colours_only_a_tty(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -18,7 +18,7 @@ from procedures_campaign_harness import record_campaign
 from bench.cli import cli
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
-from procedures.registry import all_procedures, procedure_names
+from procedures.registry import all_procedures, get_procedure, procedure_names
 from procedures.results import Outcome
 from procedures.scoring import score_recording
 from procedures.spec import load_spec
@@ -173,3 +173,22 @@ def test_missing_acknowledgement_is_an_error_of_that_procedure(ideal_recording: 
     others = [p for p in run.procedures if p.name != "amplitude_step"]
     assert all(p.outcome is Outcome.PASS for p in others)
     assert all(m.value is None and math.isnan(m.uncertainty) for m in step.measurements)
+
+
+def test_bench_score_defaults_to_the_spec_attached_to_the_recording(tmp_path: Path) -> None:
+    """A run made with a custom spec re-scores with that spec when --spec is not given."""
+    tight_file = _tightened(tmp_path / "unused.mcap", tmp_path)
+    path = tmp_path / "tight-run.mcap"
+
+    def attach_spec(client: object, recorder: Recorder) -> None:
+        recorder.attach(f"spec/{tight_file.name}", tight_file.read_bytes(), "application/toml")
+
+    record_campaign(path, build_ideal_drive(), [get_procedure("amplitude_step")],
+                    before=attach_spec)
+    runner = CliRunner()
+    by_default = runner.invoke(cli, ["score", str(path), "--json"])
+    assert by_default.exit_code == 1, by_default.output  # judged with the attached tight spec
+    record = json.loads(by_default.output)
+    assert record["spec"]["hash"] == load_spec(tight_file).hash
+    with_packaged = runner.invoke(cli, ["score", str(path), "--spec", load_spec().path])
+    assert with_packaged.exit_code == 0, with_packaged.output

@@ -22,7 +22,8 @@ LISTEN_RE = re.compile(r"listening on socketcand://([\d.]+):(\d+)")
 def test_serve_on_a_virtual_bus_for_a_duration() -> None:
     channel = f"cli-test-{uuid.uuid4().hex}"
     result = CliRunner().invoke(cli, ["serve", "--model", "ideal", "--interface", "virtual",
-                                      "--channel", channel, "--duration", "0.3"])
+                                      "--channel", channel, "--duration", "0.3",
+                                      "--clock", "lockstep"])
     assert result.exit_code == 0, result.output
     assert f"channel {channel}" in result.output
     assert "stopped at drive time 0.000 s" in result.output  # lockstep: no grants, no time
