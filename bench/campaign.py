@@ -1,5 +1,11 @@
 """The campaign runner behind ``bench run``: drive, record, then score, then report.
 
+Before anything is opened, :func:`check_planned_commands` checks every command the
+selected procedures will send (``Procedure.planned_commands``) against the limits
+the bench will use (the station's, else the embedded virtual actuator's own, else
+the nominal ones): a plan outside them is a usage error naming the procedure, the
+parameter, the range and the value.
+
 Per run (and per repeat) :func:`run_campaign`:
 
 1. gets the run's bus from :class:`bench.campaign_target.CampaignTarget` (the
@@ -207,10 +213,14 @@ def run_campaign(settings: CampaignSettings, *, progress: CampaignProgress | Non
     procedures = resolve_procedures(settings.procedures, spec)
     watcher: CampaignProgress = progress if progress is not None else SilentProgress()
     guard = abort if abort is not None else AbortGuard()
-    limits = settings.station.limits if settings.station is not None else CommandLimits()
+    station_limits = settings.station.limits if settings.station is not None else None
+    target = CampaignTarget(settings.bus_config, settings.clock_mode, station_limits,
+                            settings.virtual)
+    # before any bus is opened or anything is sent: every command of the plan must pass
+    # the limits the bench will check it with
+    check_planned_commands(procedures, target.limits, _limits_source(settings))
     runs: list[RunResult] = []
-    with CampaignTarget(settings.bus_config, settings.clock_mode, limits,
-                        settings.virtual) as target:
+    with target:
         for index in range(settings.repeat):
             if guard.requested is not None:
                 break
@@ -222,6 +232,37 @@ def run_campaign(settings: CampaignSettings, *, progress: CampaignProgress | Non
                 break
     return CampaignResult(runs=tuple(runs), aborted=guard.requested is not None
                           or any(r.aborted for r in runs))
+
+
+def _limits_source(settings: CampaignSettings) -> str:
+    if settings.station is not None:
+        return f"the station's limits ({settings.station.source or settings.station.station_id})"
+    if settings.bus_config is None:
+        return "the virtual actuator's limits"
+    return "the nominal limits"
+
+
+def check_planned_commands(procedures: Sequence[Any], limits: CommandLimits,
+                           limits_source: str = "the command limits") -> None:
+    """Refuse (UsageError) a campaign whose procedures would send a command ``limits``
+    refuse: the message names the procedure, the parameter, the expected range and the
+    given value (:meth:`procedures.procedure.Procedure.planned_commands`)."""
+    from drivers.errors import CommandInvalid
+
+    for procedure in procedures:
+        for command in procedure.planned_commands():
+            try:
+                limits.check(*command.values)
+            except CommandInvalid as exc:
+                text = str(exc)
+                quantity, _, rest = text.partition(": ")
+                source = command.sources.get(quantity)
+                parameter = (f"parameter {source}" if source is not None
+                             else f"the {quantity} it sets")
+                raise UsageError(
+                    f"procedure {procedure.name}: {parameter} (the {quantity} of its "
+                    f"{command.purpose} command, checked against {limits_source}): "
+                    f"{rest or text}") from None
 
 
 def recording_name(started: datetime, dut: str, strategy: Strategy, index: int) -> str:

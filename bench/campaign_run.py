@@ -62,6 +62,13 @@ def wait_for_drive(client: Any, timeout_s: float = FIRST_CONTACT_TIMEOUT_S,
 
 
 
+def reached_safe_state(status: Any, disabled_at_us: int) -> bool:
+    """Whether ``status`` (a DriveStatusValues or None) is a DriveStatus stamped after
+    the disable's applied time ``disabled_at_us`` that says DISABLED or FAULT."""
+    return (status is not None and int(status.drive_time_us) > disabled_at_us
+            and status.state in _SAFE_STATES)
+
+
 class CampaignRun:
     """One run of the campaign (one repeat)."""
 
@@ -243,28 +250,30 @@ class CampaignRun:
                            procedure=self.procedure, reason=error or "aborted")
             self.progress.message(f"bench run: stopping ({error or 'aborted'}); "
                                   "disabling the drive")
-        disabled = False
+        disabled_at: int | None = None
         try:
-            self._control(client, recorder, "disable", client.disable)
-            disabled = True
+            ack = self._control(client, recorder, "disable", client.disable)
+            disabled_at = int(ack.applied_time_us)
         except DriverError as exc:
             recorder.event("note", drive_time_us=client.drive_time_us,
                            text=f"disable failed: {exc}")
             self.progress.message(f"bench run: warning: could not disable the drive: {exc}")
-        if disabled and not aborted:
-            self._wait_for_safe_state(client)
+        if disabled_at is not None and not aborted:
+            self._wait_for_safe_state(client, disabled_at)
         client.bench_state = BenchState.IDLE if not (aborted or error) else BenchState.ABORTING
         recorder.event("run_end", drive_time_us=client.drive_time_us,
                        completed=not (aborted or error), aborted=aborted, reason=error)
 
-    def _wait_for_safe_state(self, client: Any) -> None:
+    def _wait_for_safe_state(self, client: Any, disabled_at_us: int) -> None:
+        """Advance until a DriveStatus stamped after ``disabled_at_us`` (the disable's
+        applied time) says DISABLED or FAULT; a status from before the disable (still
+        the latest one right after the acknowledgement, in lockstep) does not count."""
         from drivers.errors import DriverError
 
-        deadline = client.drive_time_us + SAFE_STATE_WAIT_US
+        deadline = max(client.drive_time_us, disabled_at_us) + SAFE_STATE_WAIT_US
         try:
             while client.drive_time_us < deadline:
-                status = client.status
-                if status is not None and status.state in _SAFE_STATES:
+                if reached_safe_state(client.status, disabled_at_us):
                     return
                 client.advance_until(client.drive_time_us + START_TIME_US, allow_fault=True)
         except DriverError:

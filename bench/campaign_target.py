@@ -6,7 +6,8 @@ The campaign never branches on "real or virtual" beyond this module: it asks
 ``session.bus`` through the drive client. A configured bus (command-line
 options or a station file's ``[bus]``) is opened once per campaign and shared
 by its runs; the embedded virtual actuator (physics :class:`VirtualDrive` on a
-python-can ``virtual`` channel) is started fresh for every run, like a drive
+channel of the ``inprocess`` python-can interface, :mod:`virtual_hw.inprocess_bus`)
+is started fresh for every run, like a drive
 that is power-cycled between runs, with the noise seed set to the repeat index
 so repeats differ the way repeated measurements do yet each is reproducible.
 """
@@ -63,16 +64,37 @@ class TargetSession:
 
 
 class CampaignTarget:
-    """Opens the bus of each run; use as a context manager around the whole campaign."""
+    """Opens the bus of each run; use as a context manager around the whole campaign.
 
-    def __init__(self, bus: BusConfig | None, clock: str, limits: CommandLimits,
+    ``limits`` are the station's command limits (None: no station). The bench checks
+    every command with :attr:`limits`: the station's when there is a station, whatever
+    the target (so a virtual actuator is driven like the DUT the station describes; a
+    command it cannot make is refused by the drive itself and the report says so);
+    without a station, the embedded virtual actuator's own (its parameter file's
+    eccentric moment) or, on a bus, the nominal :class:`CommandLimits`.
+
+    The virtual actuator's parameter file is loaded (and validated) here, before
+    anything is opened, so a bad knob is a usage error and :attr:`limits` is known
+    before the bus is.
+    """
+
+    def __init__(self, bus: BusConfig | None, clock: str, limits: CommandLimits | None,
                  virtual: VirtualActuatorSettings) -> None:
         self.bus_config = bus
         self.clock = clock
-        self.limits = limits
         self.virtual_settings = virtual
         self._shared_bus: can.BusABC | None = None
         self._config: ActuatorConfig | None = None
+        if bus is None:
+            from virtual_hw.parameters import load_config
+
+            self._config = load_config(virtual.params_path, virtual.overrides)
+        if limits is not None:
+            self.limits = limits
+        elif self._config is not None:
+            self.limits = self._config.command_limits
+        else:
+            self.limits = CommandLimits()
 
     @property
     def is_virtual(self) -> bool:
@@ -84,13 +106,7 @@ class CampaignTarget:
         return f"CAN bus {self.bus_config.describe()} ({self.clock} clock)"
 
     def __enter__(self) -> CampaignTarget:
-        if self.bus_config is None:
-            from virtual_hw.parameters import load_config
-
-            # load (and validate) once, before anything runs: a bad knob is a usage error
-            self._config = load_config(self.virtual_settings.params_path,
-                                       self.virtual_settings.overrides)
-        else:
+        if self.bus_config is not None:
             self._shared_bus = open_bus(self.bus_config)
         return self
 
@@ -120,13 +136,13 @@ class CampaignTarget:
             return VirtualDrive(config, seed=repeat_index)
 
         actuator = start_embedded(build, clock=self.clock,  # type: ignore[arg-type]
-                                  link_defects=config.link_defects)
+                                  link_defects=config.link_defects, interface="inprocess")
         try:
-            bus = can.Bus(interface="virtual", channel=actuator.channel)
+            bus = actuator.open_bus()
             try:
                 yield TargetSession(
                     bus=bus, clock=self.clock, description=self.describe(),
-                    limits=config.command_limits, virtual=True,
+                    limits=self.limits, virtual=True,
                     metadata=virtual_metadata(config, self.virtual_settings, repeat_index,
                                               self.clock),
                     attachments=(_params_attachment(config),),

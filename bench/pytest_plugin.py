@@ -145,8 +145,6 @@ def bench_bus(bench_config: BenchConfig, _bench_shared_bus: Any) -> Iterator[Any
     if _bench_shared_bus is not None:
         yield _bench_shared_bus
         return
-    import can
-
     from virtual_hw.embedded import start_embedded
     from virtual_hw.parameters import load_config
     from virtual_hw.simulation import VirtualDrive
@@ -154,9 +152,10 @@ def bench_bus(bench_config: BenchConfig, _bench_shared_bus: Any) -> Iterator[Any
     actuator_config = load_config(None, bench_config.virtual_overrides)
     actuator = start_embedded(lambda: VirtualDrive(actuator_config),
                               clock=bench_config.clock,  # type: ignore[arg-type]
-                              link_defects=actuator_config.link_defects)
+                              link_defects=actuator_config.link_defects,
+                              interface="inprocess")
     try:
-        bus = can.Bus(interface="virtual", channel=actuator.channel)
+        bus = actuator.open_bus()
         try:
             yield bus
         finally:

@@ -8,6 +8,7 @@ as a run record JSON file. Errors name the file and are one line.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -57,23 +58,53 @@ def spec_of_recording(path: str | Path) -> Any | None:
 def score_to_record(path: str | Path, spec: Any, spec_path: str | Path | None = None
                     ) -> RunRecord:
     """Score the recording at ``path`` against ``spec`` and build its run record."""
+    return score_with_warnings(path, spec, spec_path)[0]
+
+
+def score_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | None = None
+                        ) -> tuple[RunRecord, tuple[str, ...]]:
+    """:func:`score_to_record`, and the warnings of reading and scoring the recording.
+
+    The warnings are the reader's (:attr:`bench.recording.Recording.warnings`: a
+    truncated file, a skipped damaged chunk, an unusable attached DBC, ...) and those of
+    the protocol version check (another minor version), in that order.
+    """
+    from bench.recording import Recording
+    from procedures.protocol_version import check_protocol_version
     from procedures.scoring import score_recording
 
     _check_readable(path)
-    scored = score_recording(path, spec)
-    record = RunRecord.from_recording(path, scored)
+    with Recording.open(path) as recording:
+        version_warnings = check_protocol_version(recording)
+        scored = score_recording(recording, spec)
+        record = RunRecord.from_recording(path, scored, recording=recording)
+        warnings = (*recording.warnings, *version_warnings)
     used = spec_path if spec_path is not None else getattr(spec, "path", "")
     if used:  # the spec it was scored against now, which may not be the run's
         record = replace(record, spec_path=str(used))
-    return record
+    return record, tuple(warnings)
 
 
 def read_run(path: str | Path, spec: Any, spec_path: str | Path | None = None) -> RunRecord:
     """A run record from a recording (scored now) or from a run record JSON file."""
+    return read_run_with_warnings(path, spec, spec_path)[0]
+
+
+def read_run_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | None = None
+                           ) -> tuple[RunRecord, tuple[str, ...]]:
+    """:func:`read_run`, and the warnings of reading a recording (none for a JSON record)."""
     if is_recording(path):
-        return score_to_record(path, spec, spec_path)
+        return score_with_warnings(path, spec, spec_path)
     _check_readable(path)
-    return RunRecord.load(path)
+    return RunRecord.load(path), ()
+
+
+def print_warnings(warnings: Sequence[str]) -> None:
+    """Each warning as one ``warning: ...`` line on stderr."""
+    import click
+
+    for text in warnings:
+        click.echo(f"warning: {text}", err=True)
 
 
 def open_recording(path: str | Path) -> Any:

@@ -33,7 +33,7 @@ from drivers.drive_records import (
     enum_or_int,
     format_drive_time,
 )
-from drivers.drive_time import extend_u32, place_low_bits_scalar
+from drivers.drive_time import extend_u32
 from drivers.e2e import FrameStats
 from drivers.errors import (
     BusError,
@@ -52,6 +52,7 @@ from drivers.protocol import (
     DriveState,
     Strategy,
 )
+from drivers.telemetry_batch import TelemetryBatch
 from drivers.telemetry_buffer import TelemetrySnapshot, TelemetryStore
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,15 @@ SEQUENCE_MODULO = 64  # 6-bit Sequence signal of Control / ForceCommand / Comman
 U32_MASK = 0xFFFFFFFF
 PROGRESS_INTERVAL_S = 0.2  # progress hook at most 5 times per wall second
 _WAIT_POLL_S = 0.05  # condition waits wake at least this often to check timeouts
+# Telemetry frames are checked and decoded in batches (drivers/telemetry_batch.py). A batch
+# is flushed at this many frames (about 0.2 s of telemetry: bounds the work per flush and
+# the frames a reader waits for), when its first frame is older than the clock's age below,
+# whenever telemetry, stats or drive time are read, and before a DriveStatus/CommandStatus
+# whose drive time it could change. realtime: 2 ms, so the drive time from telemetry lags
+# the bus by a few ms at most (below the host's own jitter); lockstep: drive time comes from
+# the end-of-grant DriveStatus, the age only bounds how stale a batch gets (about 0.1 s).
+TELEMETRY_BATCH_FRAMES = 512
+TELEMETRY_BATCH_AGE_S: dict[str, float] = {"realtime": 0.002, "lockstep": 0.1}
 
 ProgressHook = Callable[[int, float | None], None]
 
@@ -118,6 +128,9 @@ class DriveClient:
         self._transmitter = Transmitter(self.codec)
         self._receiver = Receiver(self.codec)
         self._store = TelemetryStore(history_s)
+        self._batch = TelemetryBatch(self.codec, self._receiver, self._store)
+        self._batch_started = 0.0
+        self._batch_age_s = TELEMETRY_BATCH_AGE_S[clock]
         self._cond = threading.Condition()
         self._tx_lock = threading.Lock()
         self._own_send_lock = threading.Lock()
@@ -144,8 +157,6 @@ class DriveClient:
         self._last_progress_wall = 0.0
         self.error_frames = 0  # error frames reported by the interface (not data, not fatal)
         self._handlers: dict[str, Callable[[Mapping[str, float]], None]] = {
-            "TelemetryForce": self._on_force, "TelemetryPosition": self._on_position,
-            "TelemetrySpeed": self._on_speed, "TelemetryCurrent": self._on_current,
             "DriveStatus": self._on_status, "CommandStatus": self._on_command_status,
             "Identity": self._on_identity,
         }
@@ -262,17 +273,42 @@ class DriveClient:
             if msg.is_error_frame:
                 self.error_frames += 1  # counted, recorded by the listeners, never fatal
             return
-        try:
-            frame = self._receiver.receive(msg)
-        except Exception:
-            log.exception("cannot decode frame 0x%03X", msg.arbitration_id)
-            return
-        handler = self._handlers.get(frame.name)
-        if frame.signals is None or handler is None:
-            return
-        with self._cond:
+        frame_id = msg.arbitration_id
+        with self._cond:  # the receiver and the batch are also used by flushing readers
+            if not msg.is_extended_id and self._batch.accepts(frame_id, len(msg.data)):
+                now = time.monotonic()
+                pending = self._batch.add(frame_id, bytes(msg.data), self._drive_time, now)
+                if pending == 1:
+                    self._batch_started = now
+                elif (pending >= TELEMETRY_BATCH_FRAMES
+                      or now - self._batch_started >= self._batch_age_s):
+                    self._flush_telemetry()
+                return
+            try:
+                frame = self._receiver.receive(msg)
+            except Exception:
+                log.exception("cannot decode frame 0x%03X", frame_id)
+                return
+            handler = self._handlers.get(frame.name)
+            if frame.signals is None or handler is None:
+                return
             handler(frame.signals)
             self._last_valid_wall = time.monotonic()
+            self._cond.notify_all()
+
+    def _flush_telemetry(self) -> None:
+        """Check, decode and store the pending telemetry (call with ``self._cond`` held)."""
+        if not len(self._batch):
+            return
+        try:
+            latest, arrival = self._batch.flush()
+        except Exception:
+            log.exception("cannot decode a batch of telemetry frames")
+            return
+        if latest is not None:
+            self._observe(latest)
+        if arrival is not None:  # valid telemetry arrived then (not now: at its arrival)
+            self._last_valid_wall = max(self._last_valid_wall, arrival)
             self._cond.notify_all()
 
     def _on_bus_error(self, exc: Exception) -> None:
@@ -282,34 +318,20 @@ class DriveClient:
         time.sleep(_WAIT_POLL_S)  # do not spin on a broken bus
 
     def _full_u32(self, value: float) -> int:
+        """A u32 drive time on the full timeline (call with ``self._cond`` held)."""
         raw = int(value)
+        if not self._batch.settled(self._drive_time, raw):  # pending frames could move it
+            self._flush_telemetry()
         return raw if self._drive_time is None else extend_u32(raw, self._drive_time)
+
+    def _settle_drive_time(self) -> None:
+        """Flush pending telemetry if it could raise the drive time (``self._cond`` held)."""
+        if not self._batch.settled(self._drive_time):
+            self._flush_telemetry()
 
     def _observe(self, time_us: int) -> None:
         if self._drive_time is None or time_us > self._drive_time:
             self._drive_time = time_us
-
-    def _on_force(self, s: Mapping[str, float]) -> None:
-        t = self._full_u32(s["DriveTime"])
-        self._store.force.append(t, s["Force"])
-        self._observe(t)
-
-    def _placed_low(self, s: Mapping[str, float]) -> int | None:
-        if self._drive_time is None:  # cannot place 20-bit times before a full one
-            return None
-        return place_low_bits_scalar(int(s["DriveTimeLow"]), self._drive_time)
-
-    def _on_position(self, s: Mapping[str, float]) -> None:
-        if (t := self._placed_low(s)) is not None:
-            self._store.positions.append(t, s["Position1"], s["Position2"])
-
-    def _on_speed(self, s: Mapping[str, float]) -> None:
-        if (t := self._placed_low(s)) is not None:
-            self._store.speeds.append(t, s["Speed1"], s["Speed2"])
-
-    def _on_current(self, s: Mapping[str, float]) -> None:
-        if (t := self._placed_low(s)) is not None:
-            self._store.currents.append(t, s["Current1"], s["Current2"])
 
     def _on_status(self, s: Mapping[str, float]) -> None:
         t = self._full_u32(s["DriveTime"])
@@ -324,16 +346,20 @@ class DriveClient:
         if int(s["DriveTime"]) == self._grant_raw:
             self._grant_done = True
         self._observe(t)
+        self._batch.mark(t)
 
     def _on_command_status(self, s: Mapping[str, float]) -> None:
         kind = enum_or_int(CommandKind, s["Kind"])
         if kind == CommandKind.NONE:
             return
         sequence = int(s["Sequence"])
+        applied = int(s["AppliedTime"])
+        if not self._batch.settled(self._drive_time, applied):
+            self._flush_telemetry()
         reference = self._drive_time if self._drive_time is not None else 0
         self._acks[sequence] = Ack(
             sequence=sequence, kind=kind, result=enum_or_int(CommandResult, s["Result"]),
-            applied_time_us=extend_u32(int(s["AppliedTime"]), reference),
+            applied_time_us=extend_u32(applied, reference),
         )
 
     def _on_identity(self, s: Mapping[str, float]) -> None:
@@ -344,11 +370,13 @@ class DriveClient:
     def drive_time_us(self) -> int:
         """Latest observed drive time (full, unwrapped; 0 before any telemetry)."""
         with self._cond:
+            self._settle_drive_time()
             return self._drive_time if self._drive_time is not None else 0
 
     @property
     def has_drive_time(self) -> bool:
         with self._cond:
+            self._settle_drive_time()
             return self._drive_time is not None
 
     @property
@@ -360,14 +388,20 @@ class DriveClient:
     @property
     def stats(self) -> FrameStats:
         """Counts of received frames by E2E outcome (refused frames are never used)."""
-        return self._receiver.stats
+        with self._cond:
+            self._flush_telemetry()
+            return self._receiver.stats
 
     def telemetry(self) -> TelemetrySnapshot:
         """Copy of the recent telemetry (last ``history_s`` seconds) as numpy arrays."""
+        with self._cond:
+            self._flush_telemetry()
         return self._store.snapshot()
 
     def clear_telemetry(self) -> None:
-        self._store.clear()
+        with self._cond:
+            self._flush_telemetry()
+            self._store.clear()
 
     def _check_bus(self) -> None:
         if self._bus_error is not None:
@@ -496,6 +530,7 @@ class DriveClient:
         while True:
             with self._cond:
                 self._check_fault(allow_fault)
+                self._settle_drive_time()
                 now = self._drive_time if self._drive_time is not None else 0
                 known = self._drive_time is not None
                 done = known and now >= target
@@ -526,10 +561,17 @@ class DriveClient:
     def _wait_for(self, reached: Callable[[int], bool], time_us: int, allow_fault: bool) -> None:
         started = time.monotonic()
         with self._cond:
-            while not reached(time_us):
+            while True:
+                if reached == self._time_reached:  # waits on telemetry: take it now
+                    self._flush_telemetry()
+                if reached(time_us):
+                    break
                 self._check_fault(allow_fault)
                 self._check_bus()
                 idle = time.monotonic() - max(self._last_valid_wall, started)
+                if idle >= self.telemetry_timeout_s:
+                    self._flush_telemetry()
+                    idle = time.monotonic() - max(self._last_valid_wall, started)
                 if idle >= self.telemetry_timeout_s:
                     raise TelemetryTimeout(
                         f"no telemetry from the drive for {self.telemetry_timeout_s:g} s "
@@ -558,7 +600,8 @@ class DriveClient:
         if self.progress is None or not self._progress_due():
             return
         self._last_progress_wall = time.monotonic()
-        self.progress(self.drive_time_us, self._store.force_amplitude_estimate())
+        now = self.drive_time_us  # flushes pending telemetry
+        self.progress(now, self._store.force_amplitude_estimate())
 
 
 __all__ = ["CLOCK_MODES", "Ack", "ClockMode", "DriveClient", "DriveStatusValues", "Identity",

@@ -370,10 +370,11 @@ class Receiver:
         usable[good] = codes <= 1  # OK or LOST_BEFORE
         lost[good] = good_lost
         counts = np.bincount(codes, minlength=len(ROW_CHECKS))
-        self._count_many(name, {
-            "ok": int(counts[0] + counts[1]), "repeated": int(counts[2]),
-            "out_of_order": int(counts[3]), "bad_crc": n - int(good.shape[0]),
-        }, int(good_lost.sum()))
+        if n:
+            self._count_many(name, {
+                "ok": int(counts[0] + counts[1]), "repeated": int(counts[2]),
+                "out_of_order": int(counts[3]), "bad_crc": n - int(good.shape[0]),
+            }, int(good_lost.sum()))
         return ReceivedRows(name=name, frame_id=frame_id, usable=usable, lost_before=lost,
                             columns=columns)
 

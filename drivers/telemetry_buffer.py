@@ -44,6 +44,25 @@ class RingColumns:
             self._next = (index + 1) % self.capacity
             self._count = min(self._count + 1, self.capacity)
 
+    def extend(self, time_us: npt.ArrayLike, values: npt.ArrayLike) -> None:
+        """Append rows at once: ``time_us[n]`` and ``values[n, k]``; as ``n`` appends."""
+        times = np.asarray(time_us, dtype=np.int64)
+        n = int(times.shape[0])
+        if n == 0:
+            return
+        rows = np.asarray(values).reshape(n, -1)
+        if n > self.capacity:  # only the newest rows survive
+            times, rows, skipped = times[-self.capacity:], rows[-self.capacity:], n - self.capacity
+        else:
+            skipped = 0
+        with self._lock:
+            index = (self._next + skipped) % self.capacity
+            slots = (index + np.arange(times.shape[0])) % self.capacity
+            self._time[slots] = times
+            self._values[slots] = rows
+            self._next = (index + times.shape[0]) % self.capacity
+            self._count = min(self._count + n, self.capacity)
+
     def clear(self) -> None:
         with self._lock:
             self._next = 0

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from drivers.errors import ProtocolError
+
 
 class ProcedureError(Exception):
     """Root of every error raised by :mod:`procedures`."""
@@ -16,4 +18,11 @@ class SignalAnalysisError(ProcedureError, ValueError):
 
     Data problems (gaps, too few samples, non-finite values) are not raised: the
     estimators return ``Estimate(ok=False, reason=...)`` instead.
+    """
+
+
+class ProtocolVersionError(ProcedureError, ProtocolError):
+    """A recording speaks another major protocol version than the scorer implements.
+
+    Also a :class:`drivers.errors.ProtocolError` (and so a ValueError): bad input.
     """

@@ -5,10 +5,12 @@ A measurement is computed by the estimator its spec entry names (a
 it is measured), over a span given relative to an *anchor* drive time chosen by the
 procedure: the acknowledged applied time of the step (step procedures) or the start
 of the observation (steady procedures). Before an estimator runs, the data of its
-span is checked (telemetry gaps, frames that failed E2E, a drive fault); a problem
-makes the measurement ERROR with the reason. Each measurement is judged with the
-larger of the estimate's own uncertainty and the uncertainty the spec declares for
-the bench (:meth:`MeasurementSpec.result`).
+span is checked (telemetry gaps, more rejected frames than the spec's
+``max_rejected_frames``, a drive fault); a problem makes the measurement ERROR with
+the reason. Fewer rejected frames, and counter jumps that leave no gap, are noted in
+the judged measurement's reason and details (``rejected_frames``, ``lost_frames``).
+Each measurement is judged with the larger of the estimate's own uncertainty and
+the uncertainty the spec declares for the bench (:meth:`MeasurementSpec.result`).
 
 Errors are signed (measured - commanded) and judged as signed values against the
 spec's two-sided limits, so a report shows the direction of an error.
@@ -25,6 +27,7 @@ Estimators (spec key ``estimator``):
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -171,6 +174,10 @@ def measure(judge: Judge, name: str, *, anchor_us: int, command: ForceCommandRec
         judge.error(name, "; ".join(problems))
         return None
     est = _estimate(judge, m, anchor_us, start, end, command)
+    note, details = window.frame_note(start, end)
+    if note and est.ok:  # isolated rejected / lost frames: judged, and reported
+        est = replace(est, reason=f"{est.reason}; {note}" if est.reason else note,
+                      details={**est.details, **details})
     judge.judge(name, est)
     return est
 

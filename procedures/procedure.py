@@ -48,6 +48,36 @@ class Progress:
     fraction: float  # 0..1 of this procedure's schedule
 
 
+@dataclass(frozen=True)
+class PlannedCommand:
+    """A force command a procedure's schedule will send, known before it runs.
+
+    ``sources`` names the stimulus parameter(s) each value comes from
+    (``{"amplitude": "base_amplitude_n + step_n", ...}``), for messages that say which
+    spec value to change; a value set by the procedure itself has no entry.
+    """
+
+    amplitude_n: float
+    frequency_hz: float
+    phase_deg: float  # as sent: 0 <= phase < 360
+    purpose: str  # "start level", "step", "point 19 Hz", ...
+    sources: Mapping[str, str] = dataclasses.field(default_factory=dict)
+
+    @property
+    def values(self) -> tuple[float, float, float]:
+        """``(amplitude_n, frequency_hz, phase_deg)``."""
+        return self.amplitude_n, self.frequency_hz, self.phase_deg
+
+
+def planned(values: tuple[float, float, float], purpose: str,
+            sources: Mapping[str, str] | None = None) -> PlannedCommand:
+    """A :class:`PlannedCommand` of ``(amplitude_n, frequency_hz, phase_deg)`` (phase
+    taken modulo 360, as the schedule sends it)."""
+    amplitude_n, frequency_hz, phase_deg = values
+    return PlannedCommand(float(amplitude_n), float(frequency_hz), float(phase_deg) % 360.0,
+                          purpose, dict(sources or {}))
+
+
 EventSink = Callable[..., Any]  # Recorder.event(kind, drive_time_us=None, **fields)
 ProgressSink = Callable[[Progress], None]
 
@@ -118,6 +148,15 @@ class Procedure(abc.ABC):
 
     def measurement_names(self) -> tuple[str, ...]:
         return tuple(m.name for m in self.measurements)
+
+    def planned_commands(self) -> tuple[PlannedCommand, ...]:
+        """Every force command :meth:`run` will send, in order (from the parameters).
+
+        The campaign checks them against the command limits before it enables the
+        drive. The base returns none: a procedure that does not list its commands is
+        only checked command by command by the drive client as it sends them.
+        """
+        return ()
 
     @abc.abstractmethod
     def run(self, ctx: ProcedureContext) -> None:

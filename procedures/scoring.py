@@ -10,10 +10,18 @@
   (which also say what each command was for);
 * the drive's reference phase timeline, rebuilt from every applied command;
 * the telemetry (force, load positions, speeds, drive status) in drive time, and
-  the drive times of frames that failed their E2E checks.
+  the drive times of the frames from the drive that were rejected (bad CRC, wrong
+  length, repeated, out of order) or lost (counter jumps):
+  :mod:`procedures.frame_faults`, from the reader's per-frame E2E checks.
+
+Before anything is scored, the protocol version of the recording (its attached DBC's
+ProtocolVersion and the version the drive reported) is compared with the one this
+scorer implements (:mod:`procedures.protocol_version`): another major version is
+refused, another minor version is a warning.
 
 Data problems become outcomes, never exceptions: a procedure that did not finish,
-a gap in telemetry, bad frames or a drive fault in a measurement's span, or a
+a gap in telemetry, a burst of rejected frames or a drive fault in a measurement's
+span, or a
 missing acknowledgement make the affected measurements ERROR with the reason; an
 aborted or unfinished run sets :attr:`ScoredRun.reason`.
 """
@@ -32,8 +40,10 @@ import numpy.typing as npt
 from drivers.drive_time import extend_u32
 from drivers.protocol import CommandKind
 from procedures.errors import ProcedureError
+from procedures.frame_faults import FrameFaults, frame_faults_of
 from procedures.measure import require_spec
 from procedures.procedure import Procedure
+from procedures.protocol_version import check_protocol_version
 from procedures.registry import UnknownProcedure, procedure_class
 from procedures.results import Limit, MeasurementResult, ProcedureResult, ScoredRun
 from procedures.spec_records import Spec
@@ -47,8 +57,6 @@ from procedures.window import (
 
 IntArray = npt.NDArray[np.int64]
 FloatArray = npt.NDArray[np.float64]
-
-_USABLE_CHECKS = ("OK", "LOST_BEFORE")
 
 
 @dataclass(frozen=True)
@@ -66,7 +74,10 @@ class _Series:
 
 
 def _series(recording: Any, message: str, names: Sequence[str]) -> _Series:
-    arrays = recording.signals(message)
+    return _series_of(recording.signals(message), names)
+
+
+def _series_of(arrays: Any, names: Sequence[str]) -> _Series:
     t = np.asarray(arrays.drive_time_us, dtype=np.int64)
     cols = {n: np.asarray(arrays[n]) for n in names}
     keep = t >= 0
@@ -88,15 +99,21 @@ class RecordingData:
     status: _Series
     commands: tuple[ForceCommandRecord, ...]
     reference: ReferenceTimeline
-    bad_frame_time_us: IntArray
+    frame_faults: FrameFaults
     events: tuple[Any, ...]
     notes: tuple[str, ...]
+    force_frame_id: int | None = None
+    speed_frame_id: int | None = None
 
     @classmethod
     def load(cls, recording: Any) -> RecordingData:
         events = tuple(recording.events())
         commands, notes = _commands(recording, events)
-        force = _series(recording, "TelemetryForce", ("Force",))
+        force_arrays = recording.signals("TelemetryForce")
+        force = _series_of(force_arrays, ("Force",))
+        faults = frame_faults_of(recording,
+                                 np.asarray(force_arrays.log_time_ns, dtype=np.int64),
+                                 np.asarray(force_arrays.drive_time_us, dtype=np.int64))
         return cls(
             force=force,
             position=_series(recording, "TelemetryPosition", ("Position1", "Position2")),
@@ -104,9 +121,11 @@ class RecordingData:
             status=_series(recording, "DriveStatus", ("State", "FaultBits")),
             commands=commands,
             reference=ReferenceTimeline.from_commands(commands),
-            bad_frame_time_us=_bad_frame_times(recording, force),
+            frame_faults=faults,
             events=events,
             notes=tuple(notes),
+            force_frame_id=_frame_id(recording, "TelemetryForce"),
+            speed_frame_id=_frame_id(recording, "TelemetrySpeed"),
         )
 
     def window(self, procedure: str, parameters: Mapping[str, Any], start_us: int,
@@ -120,7 +139,6 @@ class RecordingData:
         st = self.status.between(start_us - 100_000, stop)
         inside = tuple(c for c in self.commands
                        if c.sent_us is not None and start_us <= c.sent_us <= stop)
-        bad = self.bad_frame_time_us
         return ProcedureWindow(
             procedure=procedure, parameters=dict(parameters), start_us=start_us,
             end_us=end_us, completed=completed, reason=reason, commands=inside,
@@ -132,7 +150,7 @@ class RecordingData:
             speed2_rpm=s.col("Speed2").astype(np.float64),
             status_time_us=st.time_us, state=st.col("State").astype(np.int64),
             fault_bits=st.col("FaultBits").astype(np.int64),
-            bad_frame_time_us=bad[(bad >= start_us) & (bad <= stop)],
+            frame_faults=self.frame_faults.between(start_us - 100_000, stop + 100_000),
             quality=quality or DataQuality(),
         )
 
@@ -230,32 +248,11 @@ def _match_ack_event(events: Sequence[Any], seq: int, sent: Any | None) -> Any |
     return None
 
 
-def _bad_frame_times(recording: Any, force: _Series) -> IntArray:
-    """Drive times (approximate) of received frames that failed their E2E check."""
-    stats = recording.frame_stats.get("rx")
-    if stats is None:
-        return np.zeros(0, dtype=np.int64)
-    bad_total = stats.bad_crc + stats.wrong_length + stats.repeated + stats.out_of_order
-    if bad_total == 0:
-        return np.zeros(0, dtype=np.int64)
-    codec = recording.codec
-    logs: list[int] = []
-    for msg in recording.frames():
-        if not msg.is_rx or msg.is_error_frame or msg.is_remote_frame:
-            continue
-        check = codec.check(int(msg.arbitration_id), bytes(msg.data))
-        if check.name not in _USABLE_CHECKS and check.name != "UNKNOWN_ID":
-            logs.append(round(msg.timestamp * 1e9))
-    if not logs:
-        return np.zeros(0, dtype=np.int64)
-    arrays = recording.signals("TelemetryForce")
-    ref_log = np.asarray(arrays.log_time_ns, dtype=np.int64)
-    ref_drive = np.asarray(arrays.drive_time_us, dtype=np.int64)
-    if ref_log.size == 0:
-        return np.zeros(0, dtype=np.int64)
-    order = np.argsort(ref_log, kind="stable")
-    pos = np.searchsorted(ref_log[order], np.asarray(logs, dtype=np.int64), side="right") - 1
-    return np.sort(ref_drive[order][np.clip(pos, 0, None)])
+def _frame_id(recording: Any, message: str) -> int | None:
+    try:
+        return int(recording.codec.frame_id(message))
+    except Exception:  # a DBC without this message: the gap reasons count every stream
+        return None
 
 
 def _limit(spec: Spec, procedure: str, name: str, unit: str) -> Limit:
@@ -287,8 +284,12 @@ def score_procedures(data: RecordingData, spec: Spec) -> tuple[ProcedureResult, 
     """Score every procedure window of the decoded recording."""
     results: list[ProcedureResult] = []
     events = data.events
-    # the force-gap threshold is the spec's (analysis.max_gap_s), like the fits'
-    quality = DataQuality(max_force_gap_us=round(spec.analysis.max_gap_s * US_PER_S))
+    # the force-gap threshold is the spec's (analysis.max_gap_s), like the fits'; so is the
+    # most rejected frames a measured span may hold (analysis.max_rejected_frames)
+    quality = DataQuality(max_force_gap_us=round(spec.analysis.max_gap_s * US_PER_S),
+                          max_rejected_frames=spec.analysis.max_rejected_frames,
+                          force_frame_id=data.force_frame_id,
+                          speed_frame_id=data.speed_frame_id)
     for i, start in enumerate(events):
         if start.kind != "procedure_start":
             continue
@@ -345,6 +346,9 @@ def score_recording(recording: Any, spec: Spec) -> ScoredRun:
 
     Pure: the same file and spec always give equal results; nothing is written.
     ``spec`` is a loaded spec (:func:`procedures.spec.load_spec`), else SpecError.
+    A recording of another major protocol version raises ProtocolVersionError
+    (:func:`procedures.protocol_version.check_protocol_version`, which also gives the
+    warnings of another minor version).
     """
     spec = require_spec(spec)
     if isinstance(recording, (str, Path)):
@@ -357,6 +361,7 @@ def score_recording(recording: Any, spec: Spec) -> ScoredRun:
 
 
 def _score(rec: Any, spec: Spec, path: str) -> ScoredRun:
+    check_protocol_version(rec)  # another major version: refused before anything is decoded
     data = RecordingData.load(rec)
     procedures = score_procedures(data, spec)
     reason = _run_reason(data.events, rec)

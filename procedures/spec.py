@@ -267,13 +267,20 @@ def packaged_spec() -> Spec:
 
 
 def _analysis(table: Any) -> AnalysisSettings:
-    t = _keys(table, "spec.analysis", (), ("min_fill", "max_gap_s", "harmonics"))
+    t = _keys(table, "spec.analysis", (), ("min_fill", "max_gap_s", "harmonics",
+                                           "max_rejected_frames"))
     fill = _positive(t.get("min_fill", 0.8), "spec.analysis.min_fill")
     if fill > 1:
         raise SpecError(f"spec.analysis.min_fill: expected a fraction in (0, 1], but got {fill:g}")
+    defaults = AnalysisSettings()
+    rejected = t.get("max_rejected_frames", defaults.max_rejected_frames)
+    if isinstance(rejected, bool) or not isinstance(rejected, int) or rejected < 0:
+        raise SpecError("spec.analysis.max_rejected_frames: expected a whole number of "
+                        f"frames >= 0, but got {_fmt(rejected)}")
     return AnalysisSettings(
         min_fill=fill, max_gap_s=_positive(t.get("max_gap_s", 0.02), "spec.analysis.max_gap_s"),
-        harmonics=_harmonics(t.get("harmonics", [2, 3]), "spec.analysis.harmonics"))
+        harmonics=_harmonics(t.get("harmonics", [2, 3]), "spec.analysis.harmonics"),
+        max_rejected_frames=rejected)
 
 
 def _procedure(name: str, table: Any, analysis: AnalysisSettings) -> ProcedureSpec:

@@ -72,6 +72,7 @@ class AnalysisSettings:
     min_fill: float = 0.8
     max_gap_s: float = 0.02
     harmonics: tuple[int, ...] = (2, 3)
+    max_rejected_frames: int = 5  # per measured span; see procedures/table4.toml
 
 
 @dataclass(frozen=True)

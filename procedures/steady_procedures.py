@@ -15,7 +15,13 @@ from typing import Any
 
 from procedures.drive_steps import ScheduleSession, seconds_to_us
 from procedures.measure import score_band_points, score_steady
-from procedures.procedure import MeasurementDecl, Procedure, ProcedureContext
+from procedures.procedure import (
+    MeasurementDecl,
+    PlannedCommand,
+    Procedure,
+    ProcedureContext,
+    planned,
+)
 from procedures.results import ProcedureResult
 from procedures.stimulus import (
     FrequencyAccuracyParameters,
@@ -38,6 +44,11 @@ def _hold_at_zero(ctx: ProcedureContext, procedure: Procedure, frequency_hz: flo
         session.hold_for(observe_s, "observe")  # scored: the last observe_s of the window
 
 
+def _zero_level(frequency_hz: float) -> tuple[PlannedCommand, ...]:
+    """The one command of a dtheta = pi hold: 0 N at ``frequency_hz``."""
+    return (planned((0.0, frequency_hz, 0.0), "start level", {"frequency": "frequency_hz"}),)
+
+
 class MinimumForce(Procedure):
     name = "minimum_force"
     description = ("Residual force at dtheta = pi (commanded 0 N) at the rated frequency "
@@ -50,6 +61,9 @@ class MinimumForce(Procedure):
                         "peak |force - mean| (harmonics and noise included), for reference",
                         optional=True),
     )
+
+    def planned_commands(self) -> tuple[PlannedCommand, ...]:
+        return _zero_level(self.parameters.frequency_hz)
 
     def run(self, ctx: ProcedureContext) -> None:
         p = self.parameters
@@ -71,6 +85,9 @@ class Synchronization(Procedure):
         MeasurementDecl("position_difference_error", "rad",
                         "peak absolute error of the load position difference from pi"),
     )
+
+    def planned_commands(self) -> tuple[PlannedCommand, ...]:
+        return _zero_level(self.parameters.frequency_hz)
 
     def run(self, ctx: ProcedureContext) -> None:
         p = self.parameters
@@ -96,6 +113,17 @@ class FrequencyAccuracy(Procedure):
                         "worst steady-state phase error over the band points, "
                         "relative to the reference timeline"),
     )
+
+    def planned_commands(self) -> tuple[PlannedCommand, ...]:
+        p = self.parameters
+        def sources(i: int) -> dict[str, str]:
+            return {"amplitude": "amplitude_n", "frequency": f"frequencies_hz[{i}]",
+                    "phase": "phase_deg"}
+
+        start = planned((p.amplitude_n, p.frequencies_hz[0], p.phase_deg), "start level",
+                        sources(0))
+        return (start, *(planned((p.amplitude_n, f, p.phase_deg), point_purpose(f), sources(i))
+                         for i, f in enumerate(p.frequencies_hz)))
 
     def run(self, ctx: ProcedureContext) -> None:
         p = self.parameters

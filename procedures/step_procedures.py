@@ -13,7 +13,13 @@ from typing import Any, ClassVar
 
 from procedures.drive_steps import ScheduleSession, seconds_to_us
 from procedures.measure import STEP_PURPOSE, score_step
-from procedures.procedure import MeasurementDecl, Procedure, ProcedureContext
+from procedures.procedure import (
+    MeasurementDecl,
+    PlannedCommand,
+    Procedure,
+    ProcedureContext,
+    planned,
+)
 from procedures.results import ProcedureResult
 from procedures.stimulus import (
     AmplitudeStepParameters,
@@ -38,6 +44,18 @@ class _StepProcedure(Procedure):
         raise NotImplementedError
 
     def stepped(self) -> tuple[float, float, float]:
+        raise NotImplementedError
+
+    def planned_commands(self) -> tuple[PlannedCommand, ...]:
+        base, stepped = self.base_sources(), self.stepped_sources()
+        return (planned(self.base(), "start level", base),
+                planned(self.stepped(), STEP_PURPOSE, stepped))
+
+    def base_sources(self) -> dict[str, str]:
+        """The parameters the base command's amplitude, frequency and phase come from."""
+        raise NotImplementedError
+
+    def stepped_sources(self) -> dict[str, str]:
         raise NotImplementedError
 
     def run(self, ctx: ProcedureContext) -> None:
@@ -73,6 +91,13 @@ class AmplitudeStep(_StepProcedure):
         p = self.parameters
         return p.base_amplitude_n + p.step_n, p.frequency_hz, p.phase_deg
 
+    def base_sources(self) -> dict[str, str]:
+        return {"amplitude": "base_amplitude_n", "frequency": "frequency_hz",
+                "phase": "phase_deg"}
+
+    def stepped_sources(self) -> dict[str, str]:
+        return {**self.base_sources(), "amplitude": "base_amplitude_n + step_n"}
+
 
 class FrequencyStep(_StepProcedure):
     name = "frequency_step"
@@ -95,6 +120,13 @@ class FrequencyStep(_StepProcedure):
         p = self.parameters
         return p.amplitude_n, p.base_frequency_hz + p.step_hz, p.phase_deg
 
+    def base_sources(self) -> dict[str, str]:
+        return {"amplitude": "amplitude_n", "frequency": "base_frequency_hz",
+                "phase": "phase_deg"}
+
+    def stepped_sources(self) -> dict[str, str]:
+        return {**self.base_sources(), "frequency": "base_frequency_hz + step_hz"}
+
 
 class PhaseStep(_StepProcedure):
     name = "phase_step"
@@ -116,3 +148,10 @@ class PhaseStep(_StepProcedure):
     def stepped(self) -> tuple[float, float, float]:
         p = self.parameters
         return p.amplitude_n, p.frequency_hz, (p.base_phase_deg + p.step_deg) % 360.0
+
+    def base_sources(self) -> dict[str, str]:
+        return {"amplitude": "amplitude_n", "frequency": "frequency_hz",
+                "phase": "base_phase_deg"}
+
+    def stepped_sources(self) -> dict[str, str]:
+        return {**self.base_sources(), "phase": "base_phase_deg + step_deg"}

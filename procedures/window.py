@@ -21,6 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.protocol import RATED_FREQUENCY_HZ, DriveState, fault_names
+from procedures.frame_faults import FrameFaults, describe_counts, detail_counts
 
 US_PER_S = 1_000_000
 FloatArray = npt.NDArray[np.float64]
@@ -146,6 +147,14 @@ class DataQuality:
     max_force_gap_us: int = 20_000
     # Slow telemetry (10 ms speeds) may miss a few frames; 50 ms is five periods.
     max_speed_gap_us: int = 50_000
+    # Most frames from the drive a measured span may hold that were rejected (bad CRC,
+    # wrong length, repeated, out of order); more make its measurements ERROR. The
+    # spec's [analysis] max_rejected_frames sets it (reason in procedures/table4.toml).
+    max_rejected_frames: int = 5
+    # CAN IDs (from the recording's DBC) of the TelemetryForce / TelemetrySpeed streams,
+    # whose counter jumps a gap's reason reports; None: count every stream's jumps
+    force_frame_id: int | None = None
+    speed_frame_id: int | None = None
 
 
 @dataclass(frozen=True)
@@ -171,7 +180,8 @@ class ProcedureWindow:
     status_time_us: IntArray = field(default_factory=_empty_i)
     state: IntArray = field(default_factory=_empty_i)
     fault_bits: IntArray = field(default_factory=_empty_i)
-    bad_frame_time_us: IntArray = field(default_factory=_empty_i)  # frames failing E2E
+    # frames from the drive that failed their E2E checks, and counter jumps
+    frame_faults: FrameFaults = field(default_factory=FrameFaults.empty)
     quality: DataQuality = field(default_factory=DataQuality)
 
     # -- selections -------------------------------------------------------
@@ -185,19 +195,43 @@ class ProcedureWindow:
     # -- data problems ----------------------------------------------------
     def problems(self, start_us: int, end_us: int, *, speed: bool = False) -> list[str]:
         """Why data in [start_us, end_us) cannot be trusted (empty if it can)."""
+        q = self.quality
         reasons: list[str] = []
         reasons += _gap_problem("force telemetry", self.force_time_us, start_us, end_us,
-                                self.quality.max_force_gap_us)
+                                q.max_force_gap_us, self.frame_faults, q.force_frame_id)
         if speed:
             reasons += _gap_problem("speed telemetry", self.speed_time_us, start_us, end_us,
-                                    self.quality.max_speed_gap_us)
-        bad = int(np.count_nonzero((self.bad_frame_time_us >= start_us)
-                                   & (self.bad_frame_time_us < end_us)))
-        if bad:
-            reasons.append(f"{bad} frame(s) failed their CRC/counter check in "
-                           f"{_span(start_us, end_us)}")
+                                    q.max_speed_gap_us, self.frame_faults, q.speed_frame_id)
+        counts = self.frame_faults.rejected_counts(start_us, end_us)
+        if sum(counts) > q.max_rejected_frames:
+            reasons.append(f"{sum(counts)} rejected frame(s) from the drive "
+                           f"({describe_counts(counts)}) in {_span(start_us, end_us)}: "
+                           f"expected at most {q.max_rejected_frames} per measured span")
         reasons += self._fault_problem(start_us, end_us)
         return reasons
+
+    def frame_note(self, start_us: int, end_us: int) -> tuple[str, dict[str, float]]:
+        """What a usable span held of rejected and lost frames: a note and details.
+
+        ("", {}) when the span is clean. Rejected frames are never used as data; up to
+        ``quality.max_rejected_frames`` of them leave the measurement judged, with this
+        note in its reason.
+        """
+        counts = self.frame_faults.rejected_counts(start_us, end_us)
+        lost = self.frame_faults.lost_between(start_us, end_us)
+        rejected = sum(counts)
+        details: dict[str, float] = {}
+        notes: list[str] = []
+        if rejected:
+            details["rejected_frames"] = float(rejected)
+            details.update(detail_counts(counts))
+            notes.append(f"{rejected} rejected frame(s) ({describe_counts(counts)}) not used, "
+                         f"within the limit of {self.quality.max_rejected_frames} per span")
+        if lost:
+            details["lost_frames"] = float(lost)
+            notes.append(f"{lost} frame(s) lost (counter jumps), no telemetry gap above "
+                         f"the limit")
+        return "; ".join(notes), details
 
     def _fault_problem(self, start_us: int, end_us: int) -> list[str]:
         if self.status_time_us.size == 0:
@@ -221,12 +255,31 @@ def _span(start_us: int, end_us: int) -> str:
 
 
 def _gap_problem(label: str, times: IntArray, start_us: int, end_us: int,
-                 max_gap_us: int) -> list[str]:
+                 max_gap_us: int, faults: FrameFaults, frame_id: int | None) -> list[str]:
     inside = times[(times >= start_us) & (times < end_us)]
     edges = np.concatenate(([start_us], inside, [end_us])).astype(np.int64)
     gaps = np.diff(edges)
     if gaps.size == 0 or int(gaps.max()) <= max_gap_us:
         return []
     worst = int(np.argmax(gaps))
-    return [f"{label} gap of {gaps[worst] / 1000:.0f} ms at {edges[worst] / US_PER_S:.3f} s "
-            f"(expected at most {max_gap_us / 1000:.0f} ms)"]
+    gap_start, gap_end = int(edges[worst]), int(edges[worst + 1])
+    # the frame after a counter jump closes the hole (placed within a sample of its end)
+    lost = faults.lost_between(gap_start, gap_end + _PLACEMENT_SLACK_US, frame_id)
+    counts = faults.rejected_counts(gap_start, gap_end + _PLACEMENT_SLACK_US)
+    if lost:
+        found = f"counter jump: at least {lost} frame(s) of the stream lost"
+    elif sum(counts):  # the 4-bit counter moved by more than 7 (or by 0): not countable
+        found = (f"counters out of step after it: {sum(counts)} frame(s) rejected "
+                 f"({describe_counts(counts)}), the loss cannot be counted")
+    elif gap_end >= end_us:
+        found = "no frame of the stream after it in the span"
+    else:  # a hole of exactly a multiple of 16 frames leaves the 4-bit counter in step
+        found = "no counter jump: the drive did not send them"
+    if lost and sum(counts):
+        found += f"; {sum(counts)} rejected frame(s) in the gap ({describe_counts(counts)})"
+    return [f"{label} gap of {gaps[worst] / 1000:.0f} ms at {gap_start / US_PER_S:.3f} s "
+            f"(expected at most {max_gap_us / 1000:.0f} ms; {found})"]
+
+
+# rejected and jumped frames are placed at the last valid force sample before them
+_PLACEMENT_SLACK_US = 1_000

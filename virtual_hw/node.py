@@ -318,26 +318,36 @@ class VirtualActuatorNode:
     ) -> None:
         if not parts:
             return
-        names = [name for name, _, _ in parts]
         times = np.concatenate([t for _, t, _ in parts])
         which = np.concatenate([np.full(t.size, i) for i, (_, t, _) in enumerate(parts)])
-        offset = np.concatenate([np.arange(t.size) for _, t, _ in parts])
         order = np.lexsort((which, times))  # drive time, then message order above
-        for k in order:
-            i, j = int(which[k]), int(offset[k])
-            name = names[i]
-            data = bytearray(parts[i][2][j].tobytes())
-            t = int(times[k])
-            if name in TELEMETRY_MESSAGES:
+        # plain Python objects per frame, built with a few numpy calls (the loop below is
+        # the node's per-frame cost): each part's frames as bytes, in part order
+        frames: list[tuple[str, int, bool, bytes]] = []
+        for name, _times, rows in parts:
+            length = rows.shape[1]
+            blob = np.ascontiguousarray(rows).tobytes()
+            frame_id = self.codec.frame_id(name)
+            telemetry = name in TELEMETRY_MESSAGES
+            frames += [(name, frame_id, telemetry, blob[k:k + length])
+                       for k in range(0, len(blob), length)]
+        every = self.link_defects.corrupt_every_n
+        dropout = self._dropout
+        silent = self._silent_from
+        send = self._send_frame
+        for k, t in zip(order.tolist(), times[order].tolist(), strict=True):
+            name, frame_id, telemetry, data = frames[k]
+            if telemetry:
                 self._telemetry_index += 1
-                if self._in_dropout(t):
+                if dropout is not None and dropout[0] <= t < dropout[1]:
                     self.frames_dropped += 1
                     continue
-                every = self.link_defects.corrupt_every_n
                 if every > 0 and self._telemetry_index % every == 0:
-                    data[0] ^= 0xFF
+                    data = bytes([data[0] ^ 0xFF]) + data[1:]
                     self.frames_corrupted += 1
-            self._send(name, bytes(data), t)
+            if silent is not None and t >= silent:
+                continue
+            send(name, frame_id, data)
 
     # -- helpers -----------------------------------------------------------
     def _send_scalar(self, name: str, signals: Mapping[str, float]) -> None:
@@ -347,15 +357,18 @@ class VirtualActuatorNode:
     def _send(self, name: str, data: bytes, drive_time_us: int) -> None:
         if self._silent_from is not None and drive_time_us >= self._silent_from:
             return
-        msg = can.Message(arbitration_id=self.codec.frame_id(name), data=data,
-                          is_extended_id=False, is_rx=False)
+        self._send_frame(name, self.codec.frame_id(name), data)
+
+    def _send_frame(self, name: str, frame_id: int, data: bytes) -> None:
+        msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False)
         try:
             self.bus.send(msg)
         except can.CanError as exc:
             self.send_errors += 1
             log.warning("cannot send %s: %s", name, exc)
             return
-        self.frames_sent[name] = self.frames_sent.get(name, 0) + 1
+        sent = self.frames_sent
+        sent[name] = sent.get(name, 0) + 1
 
     def _take_counters(self, name: str, n: int) -> npt.NDArray[np.int64]:
         first = self._counters.get(name, 0)

@@ -24,12 +24,19 @@ def command(log: Path, formats: str, spec_path: Path | None, out_dir: Path | Non
     """
     from bench.exit_codes import ExitCode
     from bench.reports import parse_formats, write_reports
-    from bench.scored_recording import is_recording, load_spec_for, open_recording, read_run
+    from bench.scored_recording import (
+        is_recording,
+        load_spec_for,
+        open_recording,
+        print_warnings,
+        read_run_with_warnings,
+    )
     from procedures.results import Outcome
 
     names = parse_formats(formats)
     spec = load_spec_for(spec_path, log) if is_recording(log) else None
-    record = read_run(log, spec, spec_path)
+    record, warnings = read_run_with_warnings(log, spec, spec_path)
+    print_warnings(warnings)  # on stderr, before the reports
     recording = None
     if "html" in names and is_recording(log):
         recording = open_recording(log)

@@ -28,13 +28,19 @@ def command(log: Path, spec_path: Path | None, as_json: bool) -> None:
     from bench.errors import UsageError
     from bench.exit_codes import ExitCode
     from bench.reports.terminal import write_terminal
-    from bench.scored_recording import is_recording, load_spec_for, score_to_record
+    from bench.scored_recording import (
+        is_recording,
+        load_spec_for,
+        print_warnings,
+        score_with_warnings,
+    )
     from procedures.results import Outcome
 
     if not is_recording(log):
         raise UsageError(f"{log}: expected an MCAP recording (.mcap), but got {log.suffix!r}")
     spec = load_spec_for(spec_path, log)
-    record = score_to_record(log, spec, spec_path)
+    record, warnings = score_with_warnings(log, spec, spec_path)
+    print_warnings(warnings)  # on stderr, before the table
     if as_json:
         click.echo(record.to_json())
     else:

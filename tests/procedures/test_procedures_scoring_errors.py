@@ -7,14 +7,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 from procedures_campaign_harness import record_campaign
+from procedures_synthetic_window import spec_with
 
 from drivers.protocol import DriveState, FaultBit
+from procedures.frame_faults import FrameFaults
 from procedures.procedure import Progress
 from procedures.registry import get_procedure
 from procedures.results import Outcome
 from procedures.scoring import score_recording
 from procedures.spec import load_spec
-from procedures.window import ProcedureWindow, ReferenceTimeline
+from procedures.window import DataQuality, ProcedureWindow, ReferenceTimeline
 from virtual_hw.ideal_model import build_ideal_drive
 from virtual_hw.interface import LinkDefects
 
@@ -42,14 +44,35 @@ def test_telemetry_gap_in_the_spans_is_an_error(tmp_path: Path) -> None:
     assert result["run"].reason == ""  # type: ignore[attr-defined]
 
 
-def test_frames_failing_their_crc_are_an_error(tmp_path: Path) -> None:
+def test_a_burst_of_frames_failing_their_crc_is_an_error(tmp_path: Path) -> None:
+    # every 97th frame corrupted: about 24 per second of the drive's ~2,300 frames/s
     path = record_campaign(tmp_path / "crc.mcap", build_ideal_drive(),
                            [get_procedure("amplitude_step")],
-                           link_defects=LinkDefects(corrupt_every_n=997))
+                           link_defects=LinkDefects(corrupt_every_n=97))
     procedure = _amplitude_step_measurements(path)["procedure"]
     for m in procedure.measurements:  # type: ignore[attr-defined]
         assert m.outcome is Outcome.ERROR
-        assert "CRC" in m.reason
+        assert "rejected frame(s) from the drive (bad CRC" in m.reason, m.reason
+        assert "expected at most 5 per measured span" in m.reason
+
+
+def test_isolated_crc_failures_are_reported_and_the_spec_sets_the_limit(tmp_path: Path) -> None:
+    # every 997th frame corrupted: a few per span, within the packaged limit of 5
+    path = record_campaign(tmp_path / "crc-isolated.mcap", build_ideal_drive(),
+                           [get_procedure("amplitude_step")],
+                           link_defects=LinkDefects(corrupt_every_n=997))
+    run = score_recording(path, load_spec())
+    measurements = run.measurements
+    assert {m.name for m in measurements} == {"settling_time", "amplitude_error"}
+    for m in measurements:
+        assert m.outcome is not Outcome.ERROR, m
+        n = int(m.details["rejected_frames"])
+        assert 1 <= n <= 5, m.details
+        assert f"{n} rejected frame(s) (bad CRC {n}) not used" in m.reason, m.reason
+    strict = spec_with(lambda d: d["analysis"].__setitem__("max_rejected_frames", 0))
+    for m in score_recording(path, strict).measurements:
+        assert m.outcome is Outcome.ERROR, m
+        assert "expected at most 0 per measured span" in m.reason, m.reason
 
 
 def test_a_drive_fault_during_the_procedure_is_an_error_and_aborts_the_run(
@@ -98,10 +121,38 @@ def test_window_problems_name_gaps_faults_and_bad_frames() -> None:
     assert faulted.problems(0, 500_000) == []
     (reason,) = faulted.problems(500_000, 1_000_000)
     assert reason == "drive fault at 0.600 s (encoder)"
+    # six rejected frames at 0.25 s: over the limit of 5 in a span holding them all
     bad = _window(force_time_us=t, force_n=np.zeros(t.size),
-                  bad_frame_time_us=np.array([250_000], dtype=np.int64))
+                  frame_faults=FrameFaults.from_times([250_000] * 6))
     assert bad.problems(0, 200_000) == []
-    assert "1 frame(s) failed" in bad.problems(200_000, 300_000)[0]
+    (reason,) = bad.problems(200_000, 300_000)
+    assert reason == ("6 rejected frame(s) from the drive (bad CRC 6) in 0.200..0.300 s: "
+                      "expected at most 5 per measured span")
+    assert bad.frame_note(0, 200_000) == ("", {})
+
+
+def test_rejected_frames_up_to_the_limit_are_a_note_not_a_problem() -> None:
+    t = np.arange(0, 1_000_000, 1_000, dtype=np.int64)
+    faults = FrameFaults.from_times([100_000, 600_000, 700_000, 800_000, 900_000])
+    window = _window(force_time_us=t, force_n=np.zeros(t.size), frame_faults=faults)
+    assert window.problems(0, 1_000_000) == []  # 5: at the limit
+    note, details = window.frame_note(0, 1_000_000)
+    assert note == ("5 rejected frame(s) (bad CRC 5) not used, within the limit of 5 "
+                    "per span")
+    assert details == {"rejected_frames": 5.0, "rejected_bad_crc": 5.0}
+    assert window.frame_note(200_000, 600_000) == ("", {})  # [start, end)
+    strict = ProcedureWindow(**{**window.__dict__,
+                                "quality": DataQuality(max_rejected_frames=4)})
+    assert "5 rejected frame(s)" in strict.problems(0, 1_000_000)[0]
+
+
+@pytest.mark.parametrize("value", [-1, 2.5, True, "5"])
+def test_max_rejected_frames_must_be_a_whole_count(value: object) -> None:
+    from procedures.errors import SpecError
+
+    with pytest.raises(SpecError, match=r"spec\.analysis\.max_rejected_frames: expected a "
+                                         r"whole number of frames >= 0, but got"):
+        spec_with(lambda d: d["analysis"].__setitem__("max_rejected_frames", value))
 
 
 def test_recording_without_run_end_sets_the_run_reason(tmp_path: Path) -> None:

@@ -220,7 +220,8 @@ EXPECTED: dict[str, tuple[ExitCode, list[str]]] = {
     # a damaged chunk is skipped (bench inspect warns); what is left is an
     # incomplete run (the reason depends on which events the skipped chunk held)
     "damaged-chunks": (ExitCode.ERROR, []),
-    "other-dbc": (ExitCode.USAGE, ["TelemetryForce", "expected a message of the DBC"]),
+    "other-dbc": (ExitCode.USAGE, ["expected protocol version 1.x",
+                                   "its DBC's ProtocolVersion is 2.0"]),
 }
 
 
@@ -274,3 +275,71 @@ def test_bus_traffic_of_a_refused_run_is_nothing(tmp_path: Path) -> None:
         assert listener.recv(0.3) is None
     finally:
         listener.shutdown()
+
+
+# -- protocol versions and the reader's warnings ---------------------------------------------
+def copy_recording(good: Path, target: Path, *, protocol_version: str = "1.0",
+                   drive_major: int | None = None) -> None:
+    """``good`` re-recorded with the DBC's ProtocolVersion set to ``protocol_version``
+    and, if given, the drive's Identity page 0 reporting ProtocolMajor ``drive_major``."""
+    text = dbc_path().read_text().replace('BA_ "ProtocolVersion" "1.0";',
+                                          f'BA_ "ProtocolVersion" "{protocol_version}";')
+    codec = Codec(load_database_string(text))
+    identity = codec.frame_id("Identity")
+    with Recording.open(good) as rec, Recorder(target, codec=codec, dbc_text=text) as out:
+        for msg in rec.frames():
+            if drive_major is not None and msg.arbitration_id == identity and msg.is_rx:
+                values = codec.decode(identity, msg.data)
+                if int(values["Page"]) == 0:
+                    values["ProtocolMajor"] = drive_major
+                    msg = can.Message(timestamp=msg.timestamp, arbitration_id=identity,
+                                      data=codec.encode("Identity", values, msg.data[1] & 15),
+                                      is_extended_id=False, is_rx=True)
+            out.on_message_received(msg)
+        for event in rec.events():
+            out.event(event.kind, event.drive_time_us, **event.fields)
+
+
+def test_another_minor_protocol_version_is_scored_with_a_warning(good: Path,
+                                                                 tmp_path: Path) -> None:
+    path = tmp_path / "minor.mcap"
+    copy_recording(good, path, protocol_version="1.7")
+    for args in (["score", str(path)], ["report", str(path), "-f", "json", "-o", str(tmp_path)]):
+        result = CliRunner().invoke(cli, args)
+        assert result.exit_code == ExitCode.PASS, result.output
+        warnings = [li for li in result.stderr.splitlines() if li.startswith("warning:")]
+        assert warnings == ["warning: minor.mcap: its DBC's ProtocolVersion is protocol 1.7, "
+                            "this scorer implements 1.0: scored as 1.0"], result.stderr
+
+
+def test_a_drive_reporting_another_major_protocol_version_is_refused(good: Path,
+                                                                     tmp_path: Path) -> None:
+    path = tmp_path / "drive-v3.mcap"
+    copy_recording(good, path, drive_major=3)
+    before = sha256(path)
+    code, output = invoke("score", str(path))
+    assert code == ExitCode.USAGE, output
+    assert error_line(output) == (
+        "error: drive-v3.mcap: expected protocol version 1.x (this scorer implements 1.0), "
+        "but the drive's Identity is 3.0")
+    assert sha256(path) == before
+
+
+@pytest.mark.parametrize("command", ["score", "report"])
+def test_score_and_report_print_the_readers_warnings_before_the_table(
+        bad_files: dict[str, Path], tmp_path: Path, command: str) -> None:
+    for name, expected in (("truncated-half", "truncated"), ("damaged-chunks", "chunk")):
+        path = bad_files[name]
+        args = [command, str(path)] + (["-o", str(tmp_path)] if command == "report" else [])
+        result = CliRunner().invoke(cli, args)
+        assert "Traceback" not in result.output
+        with Recording.open(path) as rec:
+            readers = list(rec.warnings)
+        assert readers, name
+        lines = result.stderr.splitlines()
+        printed = [li for li in lines if li.startswith("warning: ")]
+        for text in readers:  # each of the reader's warnings, as one line
+            assert f"warning: {text}" in printed, (text, result.stderr)
+        assert any(expected in li for li in printed), printed
+        if command == "score":  # on stderr, and the table still on stdout
+            assert "warning:" not in result.stdout and result.stdout.strip()

@@ -9,6 +9,7 @@ frames on the bus, and with it every count, is exact.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 from pathlib import Path
 
@@ -22,6 +23,7 @@ from bench.recording.inspection import summarize
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
 from drivers.client import DriveClient
+from procedures.frame_faults import frame_faults_of
 from procedures.registry import get_procedure
 from procedures.results import Outcome
 from procedures.scoring import score_recording
@@ -196,4 +198,98 @@ def test_a_burst_of_bad_frames_in_a_span_turns_its_measurements_into_error(
     assert {m.name for m in results} == {"settling_time", "phase_error"}
     for m in results:
         assert m.outcome is Outcome.ERROR, m
-        assert "10 frame(s) failed" in m.reason, m.reason
+        assert "10 rejected frame(s)" in m.reason, m.reason
+        assert "bad CRC 10" in m.reason and "expected at most 5" in m.reason, m.reason
+
+
+def _spread(at_us: int, injections: list[Injection]) -> list[tuple[int, Injection]]:
+    """One injection every 50 ms from ``at_us`` (each between two time grants)."""
+    return [(at_us + 50_000 * i, inject) for i, inject in enumerate(injections)]
+
+
+def test_isolated_rejected_frames_in_a_span_are_reported_but_do_not_error(
+        tmp_path: Path) -> None:
+    """One frame of each rejected kind (4, the limit is 5) and 3 unknown IDs in both spans."""
+    path = tmp_path / "isolated.mcap"
+    plan = _spread(STEP_US + 1_200_000, [bad_crc, repeated, out_of_order, wrong_length,
+                                         unknown_id, unknown_id, unknown_id])
+    client = record(path, plan)
+    assert client.stats.unknown_id == 3
+    scored = score_recording(path, load_spec())
+    results = [m for p in scored.procedures for m in p.measurements]
+    assert {m.name for m in results} == {"settling_time", "phase_error"}
+    for m in results:
+        assert m.outcome is Outcome.PASS, m
+        # reported: the count, each kind, and that they were not used (unknown IDs not)
+        assert "4 rejected frame(s) (bad CRC 1, wrong length 1, repeated 1, out of order 1)" \
+            in m.reason, m.reason
+        assert "not used" in m.reason and "limit of 5" in m.reason
+        assert m.details["rejected_frames"] == 4
+        assert m.details["rejected_bad_crc"] == 1 and m.details["rejected_repeated"] == 1
+    with Recording.open(path) as rec:  # the unknown IDs are counted where they belong
+        assert rec.frame_stats["rx"].unknown_id == 3
+
+
+def test_a_burst_of_repeated_and_out_of_order_frames_turns_its_span_into_error(
+        tmp_path: Path) -> None:
+    """Counter faults are rejected frames too: 4 repeated + 3 out of order > 5."""
+    path = tmp_path / "counter-burst.mcap"
+    plan = _spread(STEP_US + 1_200_000, [repeated] * 4 + [out_of_order] * 3)
+    client = record(path, plan)
+    assert (client.stats.repeated, client.stats.out_of_order) == (4, 3)
+    scored = score_recording(path, load_spec())
+    results = [m for p in scored.procedures for m in p.measurements]
+    assert results
+    for m in results:
+        assert m.outcome is Outcome.ERROR, m
+        assert "7 rejected frame(s) from the drive (repeated 4, out of order 3)" in m.reason, \
+            m.reason
+
+
+@pytest.mark.parametrize(("dropout_ms", "found"), [
+    # 25 lost force frames: the counter moves by 26 = 10 (mod 16): the first frame after
+    # the hole is taken as out of order, the next one resynchronises with a loss count
+    (25, "counter jump: at least"),
+    # 30 lost: the counter moves by 31 = 15 (mod 16): out of order, then the next frame's
+    # counter equals the last accepted one (repeated): the counters cannot count the loss
+    (30, "counters out of step after it"),
+], ids=["counted", "uncountable"])
+def test_a_dropout_in_a_span_says_what_the_counters_found(tmp_path: Path, dropout_ms: int,
+                                                          found: str) -> None:
+    """A hole over the 20 ms gap limit: ERROR, and the reason says what the counters show."""
+    path = tmp_path / "dropout.mcap"
+    at_s = (STEP_US + 1_300_000) / 1e6
+    record(path, [], LinkDefects(dropout_start_s=at_s, dropout_duration_s=dropout_ms / 1e3))
+    scored = score_recording(path, load_spec())
+    results = [m for p in scored.procedures for m in p.measurements]
+    assert results
+    for m in results:
+        assert m.outcome is Outcome.ERROR, m
+        gap_ms = int(re.search(r"force telemetry gap of (\d+) ms", m.reason).group(1))  # type: ignore[union-attr]
+        assert dropout_ms < gap_ms <= dropout_ms + 4, m.reason  # + the refused frames
+        assert found in m.reason, m.reason
+
+
+class _PublicReader:
+    """Only the public reading API of a Recording (no per-frame arrays to borrow)."""
+
+    def __init__(self, rec: Recording) -> None:
+        self.frame_stats = rec.frame_stats
+        self.codec = rec.codec
+        self.frames = rec.frames
+
+
+def test_frame_faults_from_the_public_frames_equal_the_readers_own_checks(
+        faults_before_step: tuple[Path, DriveClient]) -> None:
+    path, _ = faults_before_step
+    with Recording.open(path) as rec:
+        force = rec.signals(FORCE)
+        log, drive = force.log_time_ns, force.drive_time_us
+        fast = frame_faults_of(rec, log, drive)
+        slow = frame_faults_of(_PublicReader(rec), log, drive)
+    # bad CRC, repeated, out of order, wrong length: 4 rejected; the dropout's jumps
+    assert fast.rejected_time_us.size == 4
+    assert int(fast.lost_count.sum()) == DROPOUT_LOST
+    for name in ("rejected_time_us", "rejected_kind", "lost_time_us", "lost_count",
+                 "lost_frame_id"):
+        assert np.array_equal(getattr(fast, name), getattr(slow, name)), name

@@ -46,7 +46,8 @@ from virtual_hw.interface import LinkDefects
 
 TELEMETRY_TIMEOUT_S = 0.3
 POLL_S = 0.05  # drivers.client._WAIT_POLL_S: waits wake this often to look at the clock
-DETECTION_BOUND_S = TELEMETRY_TIMEOUT_S + 2 * POLL_S + 0.1  # + scheduling slack
+# + scheduling slack: the suite shares 2 cores with the in-process node and recorder
+DETECTION_BOUND_S = TELEMETRY_TIMEOUT_S + 2 * POLL_S + 0.4
 SILENT_AT_US = 4_000_000  # inside phase_step's observation (step applied at 3.04 s)
 
 

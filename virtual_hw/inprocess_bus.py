@@ -1,0 +1,179 @@
+"""``inprocess``: a python-can interface for nodes in one process, without per-frame copies.
+
+    bus = can.Bus(interface="inprocess", channel="some-channel")
+
+Registered through python-can's plugin entry point ``can.interface`` (pyproject.toml),
+so it is opened like any other interface and the bench does not know it is special.
+Like python-can's ``virtual`` interface, every bus on the same channel (in this
+process) receives what the others send, in order and without loss; unlike it, a sent
+frame is not deep-copied for every receiver. The embedded virtual actuator uses it
+(:mod:`virtual_hw.embedded`), because at ~2,300 frames per second of drive time the
+copies were most of the cost of a lockstep campaign.
+
+Sharing rules (what makes it safe without deep copies):
+
+* ``send`` takes one flat copy of the sender's message (fields and data bytes, about a
+  microsecond), so a sender may change or reuse its message afterwards -- python-can's
+  cyclic tasks rewrite theirs in place every period;
+* that one copy is handed to every receiver on the channel: received messages are
+  shared and must be treated as read-only (the bench's listeners only read them);
+* a sender that builds a fresh message for every frame and never touches it after
+  ``send`` (the virtual actuator's node) opens its bus with ``share_sent=True``: its
+  messages are then handed on as they are, without even the flat copy (``send`` sets
+  their timestamp, channel and ``is_rx``).
+
+Timestamps are the host time of ``send`` (``preserve_timestamps=True`` keeps the
+sender's), ``is_rx`` is True and ``channel`` is the channel name, as with ``virtual``.
+Receive queues are unbounded, as with ``virtual``'s default.
+"""
+
+from __future__ import annotations
+
+import collections
+import threading
+import time
+from typing import Any
+
+import can
+from can.typechecking import AutoDetectedConfig, Channel
+
+INTERFACE_NAME = "inprocess"
+DEFAULT_CHANNEL = "inprocess-0"
+
+
+class _Endpoint:
+    """One bus's receive queue; ``waiting`` tells senders to wake the reader."""
+
+    __slots__ = ("closed", "queue", "ready", "waiting")
+
+    def __init__(self) -> None:
+        self.queue: collections.deque[can.Message] = collections.deque()
+        self.ready = threading.Condition(threading.Lock())
+        self.waiting = False
+        self.closed = False
+
+    def put(self, msg: can.Message) -> None:
+        self.queue.append(msg)
+        if self.waiting:  # only then is the lock worth taking
+            with self.ready:
+                self.ready.notify()
+
+    def get(self, timeout: float | None) -> can.Message | None:
+        queue = self.queue
+        if queue:
+            return queue.popleft()
+        if timeout is not None and timeout <= 0:
+            return None
+        deadline = None if timeout is None else time.monotonic() + timeout
+        with self.ready:
+            self.waiting = True
+            try:
+                while not queue and not self.closed:  # re-checked under the lock: no lost wake-up
+                    remaining = None if deadline is None else deadline - time.monotonic()
+                    if remaining is not None and remaining <= 0:
+                        return None
+                    self.ready.wait(remaining)
+            finally:
+                self.waiting = False
+        return queue.popleft() if queue else None
+
+    def close(self) -> None:
+        with self.ready:
+            self.closed = True
+            self.ready.notify_all()
+
+
+_channels: dict[Channel, list[_Endpoint]] = {}
+_channels_lock = threading.Lock()
+
+
+def open_endpoints() -> dict[str, int]:
+    """Buses currently open per channel (for leak checks in tests)."""
+    with _channels_lock:
+        return {str(channel): len(endpoints) for channel, endpoints in _channels.items()}
+
+
+def _flat_copy(msg: can.Message, timestamp: float, channel: Channel, is_rx: bool) -> can.Message:
+    return can.Message(
+        timestamp=timestamp, arbitration_id=msg.arbitration_id,
+        is_extended_id=msg.is_extended_id, is_remote_frame=msg.is_remote_frame,
+        is_error_frame=msg.is_error_frame, channel=channel, dlc=msg.dlc,
+        data=bytes(msg.data), is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
+        error_state_indicator=msg.error_state_indicator,
+    )
+
+
+class InProcessBus(can.BusABC):
+    """A bus on an in-process channel hub (see the module docstring)."""
+
+    def __init__(self, channel: Channel = DEFAULT_CHANNEL, receive_own_messages: bool = False,
+                 preserve_timestamps: bool = False, share_sent: bool = False,
+                 **kwargs: Any) -> None:
+        super().__init__(channel=channel, receive_own_messages=receive_own_messages, **kwargs)
+        self.channel_id = channel
+        self.channel_info = f"in-process bus channel {channel}"
+        self.receive_own_messages = receive_own_messages
+        self.preserve_timestamps = preserve_timestamps
+        self.share_sent = bool(share_sent)
+        self._endpoint = _Endpoint()
+        self._open = True
+        with _channels_lock:
+            self._peers = _channels.setdefault(channel, [])
+            self._peers.append(self._endpoint)
+
+    def _check_open(self) -> None:
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self._check_open()
+        stamp = msg.timestamp if self.preserve_timestamps else time.time()
+        own = self._endpoint
+        shared: can.Message | None = None
+        if self.share_sent:  # the sender hands its message over (see the module docstring)
+            if self.receive_own_messages:
+                own.put(_flat_copy(msg, stamp, self.channel_id, False))
+            msg.timestamp, msg.channel, msg.is_rx = stamp, self.channel_id, True
+            for endpoint in tuple(self._peers):
+                if endpoint is not own:
+                    endpoint.put(msg)
+            return
+        for endpoint in tuple(self._peers):  # a snapshot: buses may open or close meanwhile
+            if endpoint is own:
+                if self.receive_own_messages:
+                    endpoint.put(_flat_copy(msg, stamp, self.channel_id, False))
+                continue
+            if shared is None:
+                shared = _flat_copy(msg, stamp, self.channel_id, True)
+            endpoint.put(shared)
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        queue = self._endpoint.queue
+        if queue and self._open and self._filters is None:  # the common case, without overhead
+            return queue.popleft()
+        return super().recv(timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        self._check_open()
+        return self._endpoint.get(timeout), False
+
+    def shutdown(self) -> None:
+        super().shutdown()
+        if not self._open:
+            return
+        self._open = False
+        self._endpoint.close()
+        with _channels_lock:
+            if self._endpoint in self._peers:
+                self._peers.remove(self._endpoint)
+            if not self._peers and _channels.get(self.channel_id) is self._peers:
+                del _channels[self.channel_id]
+
+    @staticmethod
+    def _detect_available_configs() -> list[AutoDetectedConfig]:
+        with _channels_lock:
+            channels = list(_channels)
+        return [{"interface": INTERFACE_NAME, "channel": channel} for channel in channels]
+
+
+__all__ = ["DEFAULT_CHANNEL", "INTERFACE_NAME", "InProcessBus", "open_endpoints"]
