@@ -5,8 +5,9 @@ plants, production step from virtual_hw/nominal.toml) with the numba kernels
 compiled, and the same model in a subprocess with NUMBA_DISABLE_JIT=1 (pure
 Python) over a shorter simulated span; prints both real-time factors (simulated
 seconds per wall second) and their ratio. Two ways of calling the model are
-timed: one long block (the kernel's own speed) and 50 ms blocks (how the CAN
-node calls it, including the supervisor's per-block planning).
+timed: one long block (the kernel's own speed) and blocks of 50 ms and of the CAN
+node's chunk (virtual_hw/node.py MAX_ADVANCE_US, 100 ms: how the node calls it in
+lockstep with the bench's default grant), including the supervisor's per-block planning.
 
     .venv/bin/python benchmarks/emulator.py [--seconds 5] [--python-seconds 0.05]
 """
@@ -22,12 +23,13 @@ import time
 
 TARGET_RTF = 500.0
 WARM_UP_US = 50_000
-BLOCK_US = 50_000
+BLOCK_MODES = {"blocks_50ms": 50_000, "blocks_node": 0}  # 0: the node's MAX_ADVANCE_US
 
 
 def _timed_drive(mode: str, seconds: float) -> float:
     """Wall time of one run of ``mode`` over ``seconds`` of drive time."""
     from drivers.protocol import ControlRequest
+    from virtual_hw.node import MAX_ADVANCE_US
     from virtual_hw.simulation import VirtualDrive
 
     span_us = round(seconds * 1e6)
@@ -39,8 +41,9 @@ def _timed_drive(mode: str, seconds: float) -> float:
     if mode == "one_block":
         drive.advance(WARM_UP_US + span_us)
     else:
+        block_us = BLOCK_MODES[mode] or MAX_ADVANCE_US
         while drive.time_us < WARM_UP_US + span_us:
-            drive.advance(min(drive.time_us + BLOCK_US, WARM_UP_US + span_us))
+            drive.advance(min(drive.time_us + block_us, WARM_UP_US + span_us))
     return time.perf_counter() - start
 
 
@@ -49,7 +52,7 @@ def measure(seconds: float, repeats: int) -> dict[str, float]:
     from virtual_hw.parameters import load_config
 
     results = {mode: seconds / min(_timed_drive(mode, seconds) for _ in range(repeats))
-               for mode in ("one_block", "blocks_50ms")}
+               for mode in ("one_block", *BLOCK_MODES)}
     results["step_us"] = float(load_config().parameters.simulation.step_us)
     return results
 
@@ -81,7 +84,11 @@ def main() -> int:
     python = _run_pure_python(args.python_seconds)
     print(f"virtual actuator, production step {compiled['step_us']:.0f} us, both sides")
     print(f"{'':24s}{'compiled':>12s}{'JIT disabled':>14s}{'ratio':>10s}")
-    for mode, label in (("one_block", "one long block"), ("blocks_50ms", "50 ms blocks (node)")):
+    from virtual_hw.node import MAX_ADVANCE_US
+
+    node_label = f"{MAX_ADVANCE_US // 1000} ms blocks (node)"
+    for mode, label in (("one_block", "one long block"), ("blocks_50ms", "50 ms blocks"),
+                        ("blocks_node", node_label)):
         c, p = compiled[mode], python[mode]
         print(f"{label:24s}{c:11.1f}x{p:13.3f}x{c / p:9.0f}x")
     print(f"simulated: {args.seconds:g} s compiled, {args.python_seconds:g} s JIT disabled")

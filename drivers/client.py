@@ -62,6 +62,11 @@ CLOCK_MODES: tuple[str, ...] = ("realtime", "lockstep")
 SEQUENCE_MODULO = 64  # 6-bit Sequence signal of Control / ForceCommand / CommandStatus
 U32_MASK = 0xFFFFFFFF
 PROGRESS_INTERVAL_S = 0.2  # progress hook at most 5 times per wall second
+# Default lockstep time slice: 100 ms of drive time per TimeGrant. A grant costs a frame each
+# way and a wake-up of every thread; 100 ms halves that cost against 50 ms and stays well
+# inside the drive's 250 ms watchdog (a grant counts as a heartbeat) and the procedures'
+# own 100 ms hold steps (procedures/drive_steps.py HOLD_CHUNK_US).
+DEFAULT_GRANT_STEP_US = 100_000
 _WAIT_POLL_S = 0.05  # condition waits wake at least this often to check timeouts
 # Telemetry frames are checked and decoded in batches (drivers/telemetry_batch.py). A batch
 # is flushed at this many frames (about 0.2 s of telemetry: bounds the work per flush and
@@ -102,7 +107,7 @@ class DriveClient:
         heartbeat_period_s: float = 0.05,
         ack_timeout_s: float = 1.0,
         telemetry_timeout_s: float = 0.5,
-        grant_step_us: int = 50_000,
+        grant_step_us: int = DEFAULT_GRANT_STEP_US,
         history_s: float = 60.0,
         progress: ProgressHook | None = None,
     ) -> None:

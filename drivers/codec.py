@@ -83,6 +83,20 @@ class SignalLayout:
 
 
 @dataclass(frozen=True)
+class _MatrixLayout:
+    """The payload signals of one message as arrays (see :meth:`Codec._encode_matrix`)."""
+
+    names: tuple[str, ...]
+    integral: npt.NDArray[np.bool_]
+    scale: npt.NDArray[np.float64]
+    offset: npt.NDArray[np.float64]
+    low: npt.NDArray[np.int64]
+    high: npt.NDArray[np.int64]
+    mask: npt.NDArray[np.int64]
+    shift: npt.NDArray[np.uint64]
+
+
+@dataclass(frozen=True)
 class ReceivedRows:
     """Many received frames of one message after the E2E check (:meth:`Receiver.receive_rows`).
 
@@ -127,6 +141,7 @@ class Codec:
             self._layouts[message.name] = tuple(self._signal_layout(message, s)
                                                for s in message.signals)
             self._check_e2e_layout(message)
+        self._matrix: dict[str, _MatrixLayout | None] = {}
 
     # -- lookup ------------------------------------------------------------
     @property
@@ -209,6 +224,13 @@ class Codec:
         message = self.message(name)
         counter_arr = np.asarray(counters, dtype=np.int64)
         n = counter_arr.shape[0]
+        matrix = self._matrix_layout(name)
+        if matrix is not None and n:
+            word = self._encode_matrix(name, matrix, columns, counter_arr, n)
+            if word is not None:
+                rows = word.astype("<u8").view(np.uint8).reshape(n, 8)[:, : message.length].copy()
+                rows[:, 0] = crc8_rows(message.frame_id, rows)
+                return rows
         word = np.zeros(n, dtype=np.uint64)
         for sig in self._layouts[name]:
             if sig.name == CRC_SIGNAL:
@@ -259,6 +281,45 @@ class Codec:
         return columns, crc_ok
 
     # -- internals ---------------------------------------------------------
+    def _matrix_layout(self, name: str) -> _MatrixLayout | None:
+        """Per-message constants for encoding all signals in a few 2-D numpy operations."""
+        if name in self._matrix:
+            return self._matrix[name]
+        sigs = tuple(s for s in self._layouts[name] if s.name not in E2E_SIGNALS)
+        layout = None
+        if all(s.length <= 52 for s in sigs):  # raw values exact in float64
+            layout = _MatrixLayout(
+                names=tuple(s.name for s in sigs),
+                integral=np.array([s.integral for s in sigs]),
+                scale=np.array([s.scale for s in sigs]),
+                offset=np.array([s.offset for s in sigs]),
+                low=np.array([-(1 << (s.length - 1)) if s.signed else 0 for s in sigs]),
+                high=np.array([(1 << (s.length - 1)) - 1 if s.signed else (1 << s.length) - 1
+                               for s in sigs]),
+                mask=np.array([(1 << s.length) - 1 for s in sigs], dtype=np.int64),
+                shift=np.array([s.start for s in sigs], dtype=np.uint64),
+            )
+        self._matrix[name] = layout
+        return layout
+
+    def _encode_matrix(self, name: str, m: _MatrixLayout, columns: Mapping[str, npt.ArrayLike],
+                       counters: npt.NDArray[np.int64], n: int) -> npt.NDArray[np.uint64] | None:
+        """The payload and counter of ``n`` frames as words; ``None``: take the per-signal
+        path (a missing column, or a value out of range: it raises the error)."""
+        if any(k not in columns for k in m.names):
+            return None
+        values = np.empty((n, len(m.names)), dtype=np.float64)
+        for j, key in enumerate(m.names):
+            values[:, j] = columns[key]  # broadcasts scalars, converts like astype
+        scaled = np.rint((values - m.offset) / m.scale)
+        raw_f = np.where(m.integral, np.trunc(values), scaled)  # astype(int64) truncates
+        if not np.all((raw_f >= m.low) & (raw_f <= m.high)):  # also catches NaN
+            return None
+        raw = raw_f.astype(np.int64)
+        word = np.bitwise_or.reduce((raw & m.mask).astype(np.uint64) << m.shift, axis=1)
+        word |= (counters % 16).astype(np.uint64) << np.uint64(8)
+        return word
+
     def _to_raw(
         self, name: str, sig: SignalLayout, values: npt.NDArray[Any], n: int
     ) -> npt.NDArray[np.int64]:

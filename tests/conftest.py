@@ -4,7 +4,8 @@ After each test, threads that were started during it and are still alive after
 a grace period fail the test when they are non-daemon, or are python-can
 Notifier / cyclic-send threads (daemon threads that outlive their owner keep
 reading or writing a bus). Virtual-bus endpoints (``can.interfaces.virtual``)
-opened during the test and not shut down fail it too.
+opened during the test and not shut down fail it too, and so do endpoints of the
+project's ``inprocess`` interface (virtual_hw/inprocess_bus.py).
 """
 
 from __future__ import annotations
@@ -15,6 +16,8 @@ from collections.abc import Iterator
 
 import can.interfaces.virtual as virtual_interface
 import pytest
+
+from virtual_hw.inprocess_bus import open_endpoints as inprocess_endpoints
 
 pytest_plugins = ("pytester",)
 
@@ -30,7 +33,11 @@ def _suspect(thread: threading.Thread) -> bool:
 
 def _virtual_endpoints() -> dict[str, int]:
     with virtual_interface.channels_lock:
-        return {str(ch): len(queues) for ch, queues in virtual_interface.channels.items()}
+        endpoints = {str(ch): len(queues) for ch, queues in virtual_interface.channels.items()}
+    for channel, count in inprocess_endpoints().items():
+        key = f"inprocess:{channel}"
+        endpoints[key] = endpoints.get(key, 0) + count
+    return endpoints
 
 
 @pytest.fixture(autouse=True)

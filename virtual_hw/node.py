@@ -54,7 +54,9 @@ log = logging.getLogger(__name__)
 ClockMode = Literal["lockstep", "realtime"]
 CLOCK_MODES: tuple[ClockMode, ...] = ("lockstep", "realtime")
 COMMAND_STATUS_PERIOD_US = 50_000  # DBC: CommandStatus repeated every 50 ms
-MAX_ADVANCE_US = 50_000  # a long grant is simulated and sent in chunks of this
+# A long grant is simulated and sent in chunks of this (the bench's default grant, 100 ms:
+# one chunk per grant; the per-chunk cost of encoding and sending is then paid once).
+MAX_ADVANCE_US = 100_000
 DEFAULT_REALTIME_SLICE_US = 2_000
 TELEMETRY_MESSAGES = frozenset(
     {"TelemetryForce", "TelemetryPosition", "TelemetrySpeed", "TelemetryCurrent"}
@@ -334,20 +336,34 @@ class VirtualActuatorNode:
         every = self.link_defects.corrupt_every_n
         dropout = self._dropout
         silent = self._silent_from
-        send = self._send_frame
-        for k, t in zip(order.tolist(), times[order].tolist(), strict=True):
-            name, frame_id, telemetry, data = frames[k]
-            if telemetry:
-                self._telemetry_index += 1
-                if dropout is not None and dropout[0] <= t < dropout[1]:
-                    self.frames_dropped += 1
+        send = self.bus.send
+        message = can.Message
+        sent: dict[str, int] = {}
+        try:
+            for k, t in zip(order.tolist(), times[order].tolist(), strict=True):
+                name, frame_id, telemetry, data = frames[k]
+                if telemetry:
+                    self._telemetry_index += 1
+                    if dropout is not None and dropout[0] <= t < dropout[1]:
+                        self.frames_dropped += 1
+                        continue
+                    if every > 0 and self._telemetry_index % every == 0:
+                        data = bytes([data[0] ^ 0xFF]) + data[1:]
+                        self.frames_corrupted += 1
+                if silent is not None and t >= silent:
                     continue
-                if every > 0 and self._telemetry_index % every == 0:
-                    data = bytes([data[0] ^ 0xFF]) + data[1:]
-                    self.frames_corrupted += 1
-            if silent is not None and t >= silent:
-                continue
-            send(name, frame_id, data)
+                try:  # _send_frame, inlined: this loop is the node's per-frame cost
+                    send(message(arbitration_id=frame_id, data=data, is_extended_id=False,
+                                 is_rx=False))
+                except can.CanError as exc:
+                    self.send_errors += 1
+                    log.warning("cannot send %s: %s", name, exc)
+                    continue
+                sent[name] = sent.get(name, 0) + 1
+        finally:
+            totals = self.frames_sent
+            for name, count in sent.items():
+                totals[name] = totals.get(name, 0) + count
 
     # -- helpers -----------------------------------------------------------
     def _send_scalar(self, name: str, signals: Mapping[str, float]) -> None:
@@ -397,10 +413,6 @@ class VirtualActuatorNode:
         if start is None or defects.dropout_duration_s <= 0:
             return None
         return start, start + defects.dropout_duration_s * 1e6
-
-    def _in_dropout(self, t: int) -> bool:
-        window = self._dropout
-        return window is not None and window[0] <= t < window[1]
 
 
 __all__ = [

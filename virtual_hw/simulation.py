@@ -6,7 +6,7 @@ times of each block; :func:`virtual_hw.kernel.run_block` runs the firmware loops
 and both sides' plants over the whole block in one call. Faults the loops find
 (over-current, over-speed, a stuck encoder) are latched through the supervisor
 at the end of the block in which they were found (the supervisor's rule), so the
-firmware reacts within one block (<= 50 ms at the node's block sizes).
+firmware reacts within one block (<= 100 ms at the node's block sizes, virtual_hw/node.py).
 
 Noise comes from two numpy Generators spawned from ``seed`` (current sensor,
 force sensor), consumed in time order, so the telemetry depends only on the seed

@@ -15,7 +15,15 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.codec import Codec
-from drivers.e2e import CounterTracker, FrameCheck, FrameStats, crc8, crc8_rows
+from drivers.e2e import (
+    ROW_CHECKS,
+    CounterTracker,
+    FrameCheck,
+    FrameStats,
+    check_counter_rows,
+    crc8,
+    crc8_rows,
+)
 
 DIRECTIONS = ("rx", "tx")
 CHECKS: tuple[FrameCheck, ...] = tuple(FrameCheck)
@@ -27,6 +35,8 @@ _STAT_KEY = {
 }
 _EXT_KEY = 1 << 32  # offsets extended IDs in the per-ID keys
 USABLE_CODES = (CHECK_CODE[FrameCheck.OK], CHECK_CODE[FrameCheck.LOST_BEFORE])
+SKIPPED = -1  # code of frames that are not classified (error and remote frames)
+_ROW_TO_CHECK = np.array([CHECK_CODE[c] for c in ROW_CHECKS], dtype=np.int8)
 
 
 def id_label(frame_id: int, is_extended: bool) -> str:
@@ -94,6 +104,80 @@ class FrameClassifier:
             check, lost = tracker.check(data[1] & 0x0F)
         count(stats, name, check, lost)
         return check, lost
+
+    def classify_batch(self, is_rx: list[bool], frame_ids: list[int], is_extended: list[bool],
+                       datas: list[bytes], skip: list[bool]
+                       ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64],
+                                  dict[int, tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]]]:
+        """:meth:`classify` for many frames in arrival order, at once (the recorder's path).
+
+        Outcomes, counter state and stats are identical to classifying them one by one.
+        Returns per frame the code (index into :data:`CHECKS`, :data:`SKIPPED` where
+        ``skip``) and the lost count, and per DBC frame ID the indices and ``(n, dlc)``
+        rows of its standard frames of the right length, in arrival order (for decoding
+        the usable ones).
+        """
+        n = len(frame_ids)
+        ids = np.array(frame_ids, dtype=np.int64)
+        ext = np.array(is_extended, dtype=bool)
+        rx = np.array(is_rx, dtype=bool)
+        skipped = np.array(skip, dtype=bool)
+        lengths = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n)
+        codes = np.full(n, CHECK_CODE[FrameCheck.UNKNOWN_ID], dtype=np.int8)
+        codes[skipped] = SKIPPED
+        lost = np.zeros(n, dtype=np.int64)
+        rows_by_id: dict[int, tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]] = {}
+        candidates = ~ext & ~skipped
+        for fid in np.unique(ids[candidates]).tolist():
+            length = self._length.get(fid)
+            if length is None:
+                continue
+            sel = candidates & (ids == fid)
+            codes[sel & (lengths != length)] = CHECK_CODE[FrameCheck.WRONG_LENGTH]
+            idx = np.flatnonzero(sel & (lengths == length))
+            if idx.size == 0:
+                continue
+            rows = np.frombuffer(b"".join([datas[i] for i in idx.tolist()]),
+                                 dtype=np.uint8).reshape(-1, length)
+            rows_by_id[fid] = (idx, rows)
+            good = rows[:, 0] == crc8_rows(fid, rows)
+            codes[idx[~good]] = CHECK_CODE[FrameCheck.BAD_CRC]
+            for rx_flag in (True, False):
+                stream = good & (rx[idx] == rx_flag)
+                if not stream.any():
+                    continue
+                key = (rx_flag, fid)
+                tracker = self._trackers.get(key)
+                if tracker is None:
+                    tracker = self._trackers[key] = CounterTracker()
+                row_codes, row_lost = check_counter_rows(tracker, rows[stream, 1] & 0x0F)
+                codes[idx[stream]] = _ROW_TO_CHECK[row_codes]
+                lost[idx[stream]] = row_lost
+        self._count_batch(ids, ext, rx, codes, lost)
+        return codes, lost, rows_by_id
+
+    def _count_batch(self, ids: npt.NDArray[np.int64], ext: npt.NDArray[np.bool_],
+                     rx: npt.NDArray[np.bool_], codes: npt.NDArray[np.int8],
+                     lost: npt.NDArray[np.int64]) -> None:
+        counted = codes != SKIPPED
+        keys = ids + ext.astype(np.int64) * _EXT_KEY
+        for direction, rx_flag in (("rx", True), ("tx", False)):
+            d_sel = counted & (rx == rx_flag)
+            if not d_sel.any():
+                continue
+            target = self.stats[direction]
+            for key in np.unique(keys[d_sel]).tolist():
+                sel = d_sel & (keys == key)
+                fid, extended = key % _EXT_KEY, key >= _EXT_KEY
+                name = self._name.get(fid) if not extended else None
+                label = name if name is not None else id_label(fid, extended)
+                tally = np.bincount(codes[sel], minlength=len(CHECKS))
+                for code, times in enumerate(tally.tolist()):
+                    if times:
+                        count(target, label, CHECKS[code], 0, times)
+                total_lost = int(lost[sel].sum())
+                if total_lost:
+                    count_lost(target, label, total_lost)
 
 
 def classify_counters(counters: npt.NDArray[Any]) -> tuple[npt.NDArray[np.int8],

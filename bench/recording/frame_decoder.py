@@ -18,6 +18,8 @@ from typing import Any
 from bench.recording.schemas import DRIVE_TIME_LOW_SIGNAL, DRIVE_TIME_SIGNAL
 from drivers.codec import E2E_SIGNALS, Codec
 
+_SEPARATOR = "\x00"
+_SEPARATOR_BYTES = _SEPARATOR.encode()
 TIME_NONE = 0
 TIME_FULL = 1
 TIME_LOW = 2
@@ -65,6 +67,22 @@ class MessageDecoder:
                 raw -= f.modulus
             append(raw if f.integral else raw * f.scale + f.offset)
         return out
+
+    def jsons(self, columns: list[list[int | float]], drive_times: list[int | None],
+              checks: list[str], lost: list[int]) -> list[bytes]:
+        """:meth:`to_json` of many frames at once: ``columns`` in field order, as lists.
+
+        Only for messages with a template (not multiplexed). One ``%`` over all frames,
+        split again on a separator that JSON numbers and these names never contain.
+        """
+        assert self.template is not None
+        count = len(checks)
+        if count == 0:
+            return []
+        times = ["null" if t is None else str(t) for t in drive_times]
+        flat = [value for row in zip(times, *columns, checks, lost, strict=True) for value in row]
+        text = _SEPARATOR.join([self.template] * count) % tuple(flat)
+        return text.encode().split(_SEPARATOR_BYTES)
 
     def to_json(self, word: int, drive_time_us: int | None, check: str, lost: int) -> bytes:
         values = self.values(word)

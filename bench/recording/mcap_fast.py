@@ -83,3 +83,49 @@ class FastWriter(Writer):
         buffer.write(data)
         if buffer.tell() > self._chunk_limit:
             self._finalize()
+
+    def add_messages(self, records: list[tuple[int, int, bytes, int, int]]) -> None:
+        """:meth:`add_message` of many ``(channel_id, log_time, data, publish_time,
+        sequence)`` records, in order: the same bytes, with one buffer write per run."""
+        stats = self._stats
+        cb = self._builder
+        assert stats is not None and cb is not None and self._finalize is not None
+        start = 0
+        while start < len(records):
+            buffer = cb.record_writer._buffer
+            offset = buffer.tell()
+            room = self._chunk_limit - offset
+            parts: list[bytes] = []
+            end = start
+            indices = cb.message_indices
+            head = _MESSAGE_HEAD.pack
+            for channel_id, log_time, data, publish_time, sequence in records[start:]:
+                index = indices.get(channel_id)
+                if index is None:
+                    index = indices[channel_id] = _PackedMessageIndex(channel_id, [])
+                index.records.append((log_time, offset))
+                record = head(Opcode.MESSAGE, _MESSAGE_FIXED + len(data), channel_id, sequence,
+                              log_time, publish_time) + data
+                parts.append(record)
+                offset += len(record)
+                room -= len(record)
+                stats.channel_message_counts[channel_id] += 1
+                end += 1
+                if room < 0:  # add_message finalizes the chunk right after this one
+                    break
+            times = [r[1] for r in records[start:end]]
+            low, high = min(times), max(times)
+            if stats.message_count == 0 or low < stats.message_start_time:
+                stats.message_start_time = low
+            if high > stats.message_end_time:
+                stats.message_end_time = high
+            stats.message_count += end - start
+            if cb.num_messages == 0 or low < cb.message_start_time:
+                cb.message_start_time = low
+            if high > cb.message_end_time:
+                cb.message_end_time = high
+            cb.num_messages += end - start
+            buffer.write(b"".join(parts))
+            if room < 0:
+                self._finalize()
+            start = end

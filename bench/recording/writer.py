@@ -22,15 +22,18 @@ from pathlib import Path
 from typing import IO, Any
 
 import can
+import numpy as np
+import numpy.typing as npt
 from mcap.writer import CompressionType, Writer
 
 from bench import __version__
 from bench.errors import RecordingError
 from bench.recording import schemas
 from bench.recording.events import RESERVED_FIELDS
-from bench.recording.frame_check import FrameClassifier, stats_metadata
-from bench.recording.frame_decoder import TIME_FULL, TIME_NONE, build_decoders
+from bench.recording.frame_check import CHECKS, USABLE_CODES, FrameClassifier, stats_metadata
+from bench.recording.frame_decoder import TIME_FULL, TIME_NONE, MessageDecoder, build_decoders
 from bench.recording.mcap_fast import FastWriter
+from bench.recording.schemas import DRIVE_TIME_LOW_SIGNAL, DRIVE_TIME_SIGNAL
 from drivers.codec import Codec, dbc_path
 from drivers.drive_time import extend_u32, place_low_bits_scalar
 from drivers.e2e import FrameCheck, FrameStats
@@ -40,6 +43,9 @@ BATCH_WAKE = 2048  # pending frames that wake the writer thread early
 MAX_CHUNK_BYTES = 16 * 1024 * 1024  # size bound; chunks normally close by time first
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
 _USABLE = (FrameCheck.OK, FrameCheck.LOST_BEFORE)
+
+
+_Record = tuple[int, int, bytes, int, int]  # channel, log time, data, publish time, sequence
 
 
 class _PendingEvent:
@@ -236,61 +242,132 @@ class Recorder(can.Listener):
             self._writer.flush()
             self._chunk_first_log = None
 
-    def _open_chunk_for(self, log_ns: int) -> None:
+    def _open_chunk_for(self, log_ns: int, records: list[_Record] | None = None) -> None:
+        """Start a new chunk if ``log_ns`` is an interval away from the chunk's first
+        message (``records`` not yet written are written into the old chunk first)."""
         first = self._chunk_first_log
         if first is None:
             self._chunk_first_log = log_ns
             self._chunk_opened = time.monotonic()
         elif log_ns - first >= self._interval_ns or first - log_ns >= self._interval_ns:
+            if records:
+                self._add_records(records)
+                records.clear()
             self._writer.flush()
             self._chunk_first_log = log_ns
             self._chunk_opened = time.monotonic()
 
     def _process(self, batch: list[Any]) -> None:
+        """Classify, decode and write a batch in arrival order.
+
+        E2E checks and decoding run over the whole batch with numpy
+        (:meth:`FrameClassifier.classify_batch`, :meth:`Codec.decode_rows`,
+        :meth:`MessageDecoder.jsons`); what is written is what one-frame-at-a-time
+        processing writes, record for record.
+        """
         if not batch:
             return
-        add = self._writer.add_message
+        msgs: list[can.Message] = [m for m in batch if not isinstance(m, _PendingEvent)]
+        n = len(msgs)
+        ids = [m.arbitration_id for m in msgs]
+        datas = [bytes(m.data) for m in msgs]
+        is_rx = [m.is_rx for m in msgs]
+        ext = [m.is_extended_id for m in msgs]
+        skip = [m.is_error_frame or m.is_remote_frame for m in msgs]
+        flags = [schemas.pack_flags(m.is_extended_id, m.is_rx, m.is_remote_frame,
+                                    m.is_error_frame, m.is_fd, m.bitrate_switch,
+                                    m.error_state_indicator) for m in msgs]
+        codes, lost, rows_by_id = self._classifier.classify_batch(is_rx, ids, ext, datas, skip)
+        usable = np.isin(codes, USABLE_CODES)
+        publish: list[int | None] = [None] * n
+        jsons: list[bytes | None] = [None] * n
+        self._decode_batch(ids, datas, codes, lost, usable, rows_by_id, publish, jsons)
+        records: list[_Record] = []  # written in runs (FastWriter.add_messages)
+        add = records.append
         pack = schemas.RAW_HEADER.pack
-        classify = self._classifier.classify
-        decoders = self._decoders
         raw_channel = self._raw_channel
         decoded_channels = self._decoded_channels
+        drive_flag = schemas.FLAG_DRIVE_TIME
+        k = 0
         for item in batch:
             if isinstance(item, _PendingEvent):
-                self._open_chunk_for(item.log_ns)
-                add(self._events_channel, item.log_ns, item.data, item.publish_ns, 0)
+                self._open_chunk_for(item.log_ns, records)
+                add((self._events_channel, item.log_ns, item.data, item.publish_ns, 0))
                 continue
-            msg: can.Message = item
-            ts = msg.timestamp
+            ts = item.timestamp
             log_ns = int(ts * 1e9) if ts else time.time_ns()
-            self._open_chunk_for(log_ns)
-            data = bytes(msg.data)
-            fid = msg.arbitration_id
-            ext = msg.is_extended_id
-            flags = schemas.pack_flags(ext, msg.is_rx, msg.is_remote_frame, msg.is_error_frame,
-                                       msg.is_fd, msg.bitrate_switch, msg.error_state_indicator)
-            publish_ns = log_ns
-            decoded = None
-            if not (msg.is_error_frame or msg.is_remote_frame):
-                check, lost = classify(msg.is_rx, fid, ext, data)
-                if check in _USABLE:
-                    dec = decoders[fid]
-                    word = int.from_bytes(data, "little")
-                    drive_us = None
-                    if dec.time_kind != TIME_NONE:
-                        drive_us = self._drive_time(dec.time_kind, dec.raw_time(word),
-                                                    dec.time_bits)
-                        if drive_us is not None:
-                            publish_ns = drive_us * 1000
-                            flags |= schemas.FLAG_DRIVE_TIME
-                    decoded = (decoded_channels[fid],
-                               dec.to_json(word, drive_us, check.value, lost))
+            self._open_chunk_for(log_ns, records)
+            fid = ids[k]
+            publish_ns = publish[k]
+            flag = flags[k]
+            if publish_ns is None:
+                publish_ns = log_ns
+            else:
+                flag |= drive_flag
             seq = self._sequence
             self._sequence = (seq + 1) & 0xFFFFFFFF
-            add(raw_channel, log_ns, pack(fid, flags, msg.dlc) + data, publish_ns, seq)
+            add((raw_channel, log_ns, pack(fid, flag, item.dlc) + datas[k], publish_ns, seq))
+            decoded = jsons[k]
             if decoded is not None:
-                add(decoded[0], log_ns, decoded[1], publish_ns, seq)
+                add((decoded_channels[fid], log_ns, decoded, publish_ns, seq))
             self.frames_written += 1
+            k += 1
+        self._add_records(records)
+
+    def _add_records(self, records: list[_Record]) -> None:
+        bulk = getattr(self._writer, "add_messages", None)
+        if bulk is not None:
+            bulk(records)
+            return
+        for record in records:  # the stock mcap Writer
+            self._writer.add_message(*record)
+
+    def _decode_batch(self, ids: list[int], datas: list[bytes], codes: npt.NDArray[np.int8],
+                      lost: npt.NDArray[np.int64], usable: npt.NDArray[np.bool_],
+                      rows_by_id: dict[int, tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]],
+                      publish: list[int | None], jsons: list[bytes | None]) -> None:
+        """Fill ``jsons`` (decoded record) and ``publish`` (drive time in ns) of usable frames."""
+        raw_time = [0] * len(ids)
+        groups: list[tuple[MessageDecoder, npt.NDArray[np.intp], list[list[Any]] | None]] = []
+        for fid, (rows_index, rows) in rows_by_id.items():
+            dec = self._decoders[fid]
+            keep = usable[rows_index]
+            index = rows_index[keep]
+            if index.size == 0:
+                continue
+            columns: list[list[Any]] | None = None
+            if dec.template is not None or dec.time_kind != TIME_NONE:
+                decoded, _ = self.codec.decode_rows(dec.name, rows[keep])
+                columns = [decoded[f.name].tolist() for f in dec.fields]
+                if dec.time_kind != TIME_NONE:
+                    times = (decoded[DRIVE_TIME_SIGNAL if dec.time_kind == TIME_FULL
+                                     else DRIVE_TIME_LOW_SIGNAL]).tolist()
+                    for i, t in zip(index.tolist(), times, strict=True):
+                        raw_time[i] = t
+            groups.append((dec, index, columns))
+        # drive times: one running reference over the frames in arrival order
+        kinds = {fid: self._decoders[fid] for fid in rows_by_id}
+        for i in np.flatnonzero(usable).tolist():
+            dec = kinds[ids[i]]
+            if dec.time_kind != TIME_NONE:
+                drive_us = self._drive_time(dec.time_kind, raw_time[i], dec.time_bits)
+                if drive_us is not None:
+                    publish[i] = drive_us * 1000
+        names = [c.value for c in CHECKS]
+        for dec, index, columns in groups:
+            positions = index.tolist()
+            drive = [None if (p := publish[i]) is None else p // 1000
+                     for i in positions]
+            checks = [names[c] for c in codes[index].tolist()]
+            lost_list = lost[index].tolist()
+            if dec.template is not None and columns is not None:
+                out = dec.jsons(columns, drive, checks, lost_list)
+            else:  # multiplexed (Identity): the scalar path, rare
+                out = [dec.to_json(int.from_bytes(datas[i], "little"), t, c, n_lost)
+                       for i, t, c, n_lost in zip(positions, drive, checks, lost_list,
+                                                  strict=True)]
+            for i, record in zip(positions, out, strict=True):
+                jsons[i] = record
 
     def _drive_time(self, kind: int, raw: int, bits: int) -> int | None:
         ref = self._drive_ref_us

@@ -36,3 +36,33 @@ def test_fast_writer_output_is_identical() -> None:
         assert fast == stock
     reader = make_reader(io.BytesIO(fast), validate_crcs=True)
     assert sum(1 for _ in reader.iter_messages()) == 3000
+
+
+def _write_bulk(chunk_size: int, bulk: bool) -> bytes:
+    rng = random.Random(11)
+    out = io.BytesIO()
+    writer = FastWriter(out, chunk_size=chunk_size)
+    writer.start(profile="", library="test")
+    schema = writer.register_schema("s", "jsonschema", b"{}")
+    channels = [writer.register_channel(f"/c{i}", "json", schema) for i in range(3)]
+    records = []
+    for i in range(3000):
+        data = bytes(rng.randrange(256) for _ in range(rng.randrange(0, 40)))
+        log = 1_000_000 * i + rng.randrange(-5000, 5000)
+        records.append((channels[rng.randrange(3)], log, data, log + 7, i))
+    for start in range(0, 3000, 377):  # runs of records, a flush between some of them
+        run = records[start:start + 377]
+        if bulk:
+            writer.add_messages(run)
+        else:
+            for record in run:
+                writer.add_message(*record)
+        if start % 3 == 0:
+            writer.flush()
+    writer.finish()
+    return out.getvalue()
+
+
+def test_bulk_add_messages_writes_the_bytes_of_one_add_message_per_record() -> None:
+    for chunk_size in (512, 8 * 1024, 16 * 1024 * 1024):  # small: chunks close mid-run
+        assert _write_bulk(chunk_size, bulk=True) == _write_bulk(chunk_size, bulk=False)

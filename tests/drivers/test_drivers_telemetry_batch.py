@@ -208,3 +208,35 @@ def test_drive_status_of_a_sane_stream_needs_no_flush_so_batches_grow() -> None:
     count = len(batch)
     latest, arrival = batch.flush()
     assert latest == now and rx.stats.ok == count and arrival == 0.0
+
+
+# -- vectorised encode: the 2-D path equals the per-signal path --------------------------
+@pytest.mark.parametrize("name", ["TelemetryForce", "TelemetryPosition", "TelemetrySpeed",
+                                  "TelemetryCurrent", "DriveStatus", "CommandStatus",
+                                  "ForceCommand", "TimeGrant", "Heartbeat", "IdentityRequest"])
+def test_encode_rows_matrix_path_equals_the_per_signal_path(name: str) -> None:
+    rng = np.random.default_rng(hash(name) % 1000)
+    fast, slow = Codec(), Codec()
+    slow._matrix = {name: None}  # white box: force the per-signal path
+    columns = {}
+    for sig in fast.layout(name):
+        if sig.name in ("CRC", "Counter"):
+            continue
+        lo = (-(1 << (sig.length - 1)) if sig.signed else 0) * sig.scale + sig.offset
+        hi = ((1 << (sig.length - 1)) - 1 if sig.signed else (1 << sig.length) - 1) \
+            * sig.scale + sig.offset
+        if sig.integral:
+            columns[sig.name] = rng.integers(int(lo), int(hi), 300, endpoint=True)
+        else:
+            columns[sig.name] = rng.uniform(lo, hi, 300)
+    counters = rng.integers(0, 40, 300)
+    np.testing.assert_array_equal(fast.encode_rows(name, columns, counters),
+                                  slow.encode_rows(name, columns, counters))
+    if columns:  # out of range: the same error from both paths
+        key = next(iter(columns))
+        bad = dict(columns, **{key: np.full(300, 1e12)})
+        with pytest.raises(Exception) as fast_error:
+            fast.encode_rows(name, bad, counters)
+        with pytest.raises(Exception) as slow_error:
+            slow.encode_rows(name, bad, counters)
+        assert str(fast_error.value) == str(slow_error.value)
