@@ -118,7 +118,7 @@ def test_realtime_run_under_load_keeps_every_frame_in_drive_time(tmp_path: Path)
             r.node.start()
             client.advance_until(client.drive_time_us + 20_000)
             client.enable()
-            client.set_force(800.0, RATED_HZ, 0.0)
+            applied_us = client.set_force(800.0, RATED_HZ, 0.0).applied_time_us
             hogs = [subprocess.Popen([sys.executable, "-c", "while True: pass"])
                     for _ in range(HOGS)]
             try:
@@ -136,8 +136,10 @@ def test_realtime_run_under_load_keeps_every_frame_in_drive_time(tmp_path: Path)
         status = rec.signals("DriveStatus")
         running = status.drive_time_us[status["State"] == DriveState.RUNNING]
         assert running.size > 10
-        # RUNNING from the first such status on; one status period more for the force ramp
-        force = rec.signals("TelemetryForce", start_us=int(running[0]) + 20_000)
+        # steady 800 N: from RUNNING (force ramped in) and the applied 800 N command on
+        # (under load the command can take effect after RUNNING), plus one status period
+        steady_us = max(int(running[0]), applied_us) + 20_000
+        force = rec.signals("TelemetryForce", start_us=steady_us)
     t = force.drive_time_us
     assert t.size > 500
     assert np.all(np.diff(t) == 1000), "contiguous in drive time despite the load"

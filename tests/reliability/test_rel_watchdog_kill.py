@@ -87,6 +87,9 @@ def test_sigkill_of_the_bench_trips_the_watchdog_and_the_log_recovers(tmp_path: 
                 while observer.recent_force_peak() < 700.0:  # force at its 800 N level
                     assert time.monotonic() < deadline, "the drive never reached 800 N"
                     time.sleep(0.05)
+                # let the recorder close at least one chunk at this level (it closes one
+                # at least every second), so the partial file has data to recover
+                time.sleep(1.5)
                 proc.send_signal(signal.SIGKILL)
                 proc.wait(10)
             finally:
