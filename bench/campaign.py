@@ -39,7 +39,7 @@ from typing import Any
 from bench.campaign_progress import CampaignProgress, SilentProgress
 from bench.campaign_target import CampaignTarget, VirtualActuatorSettings
 from bench.errors import UsageError
-from bench.exit_codes import ExitCode
+from bench.exit_codes import ExitCode, exit_code_for
 from bench.run_record import RunRecord
 from drivers.bus import BusConfig
 from drivers.limits import CommandLimits
@@ -170,12 +170,6 @@ class CampaignResult:
     @property
     def exit_code(self) -> ExitCode:
         return exit_code_for(self.outcome)
-
-
-def exit_code_for(outcome: Outcome) -> ExitCode:
-    """0 pass, 1 fail, 3 error or inconclusive (bench/exit_codes.py)."""
-    return {Outcome.PASS: ExitCode.PASS, Outcome.FAIL: ExitCode.FAIL,
-            Outcome.INCONCLUSIVE: ExitCode.ERROR, Outcome.ERROR: ExitCode.ERROR}[outcome]
 
 
 def resolve_procedures(names: Sequence[str], spec: Any) -> tuple[Any, ...]:

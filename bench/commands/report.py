@@ -22,7 +22,7 @@ def command(log: Path, formats: str, spec_path: Path | None, out_dir: Path | Non
     Exits with the run's verdict: 0 pass, 1 fail, 3 error or inconclusive
     (2 for bad input).
     """
-    from bench.exit_codes import ExitCode
+    from bench.exit_codes import exit_code_for
     from bench.reports import parse_formats, write_reports
     from bench.scored_recording import (
         is_recording,
@@ -31,7 +31,6 @@ def command(log: Path, formats: str, spec_path: Path | None, out_dir: Path | Non
         print_warnings,
         read_run_with_warnings,
     )
-    from procedures.results import Outcome
 
     names = parse_formats(formats)
     spec = load_spec_for(spec_path, log) if is_recording(log) else None
@@ -49,6 +48,4 @@ def command(log: Path, formats: str, spec_path: Path | None, out_dir: Path | Non
             click.echo(f"note: not rewriting {log}: it is the input", err=True)
     for path in write_reports(names, record, recording, target) if names else []:
         click.echo(f"wrote {path}", err=True)
-    codes = {Outcome.PASS: ExitCode.PASS, Outcome.FAIL: ExitCode.FAIL,
-             Outcome.INCONCLUSIVE: ExitCode.ERROR, Outcome.ERROR: ExitCode.ERROR}
-    raise SystemExit(int(codes[record.outcome]))
+    raise SystemExit(int(exit_code_for(record.outcome)))

@@ -26,7 +26,7 @@ def command(log: Path, spec_path: Path | None, as_json: bool) -> None:
     import sys
 
     from bench.errors import UsageError
-    from bench.exit_codes import ExitCode
+    from bench.exit_codes import exit_code_for
     from bench.reports.terminal import write_terminal
     from bench.scored_recording import (
         is_recording,
@@ -34,7 +34,6 @@ def command(log: Path, spec_path: Path | None, as_json: bool) -> None:
         print_warnings,
         score_with_warnings,
     )
-    from procedures.results import Outcome
 
     if not is_recording(log):
         raise UsageError(f"{log}: expected an MCAP recording (.mcap), but got {log.suffix!r}")
@@ -45,6 +44,4 @@ def command(log: Path, spec_path: Path | None, as_json: bool) -> None:
         click.echo(record.to_json())
     else:
         write_terminal(record, None, log.parent, stream=sys.stdout)
-    codes = {Outcome.PASS: ExitCode.PASS, Outcome.FAIL: ExitCode.FAIL,
-             Outcome.INCONCLUSIVE: ExitCode.ERROR, Outcome.ERROR: ExitCode.ERROR}
-    raise SystemExit(int(codes[record.outcome]))
+    raise SystemExit(int(exit_code_for(record.outcome)))
