@@ -17,16 +17,16 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.limits import CommandLimits
-from drivers.protocol import DriveState, Strategy
+from drivers.protocol import Strategy
 from virtual_hw.errors import SupervisorTimeError
 from virtual_hw.interface import (
     FAST_PERIOD_US,
     SLOW_PERIOD_US,
     STATUS_PERIOD_US,
-    CommandOutcome,
     DriveIdentity,
     TelemetryBlock,
 )
+from virtual_hw.supervised_drive import SupervisedDrive
 from virtual_hw.supervisor import Supervisor, SupervisorConfig
 
 # Plausible, chosen values for the ideal drive's speeds and currents (not the physics model's):
@@ -43,46 +43,23 @@ def _grid(after_us: int, until_us: int, period_us: int) -> npt.NDArray[np.int64]
     return np.arange(first, until_us + 1, period_us, dtype=np.int64)
 
 
-class IdealDriveModel:
+class IdealDriveModel(SupervisedDrive):
     """A :class:`virtual_hw.interface.DriveModel` whose loads track the references exactly."""
 
     def __init__(self, supervisor: Supervisor, *, seed: int = 0,
                  force_noise_n: float = 0.0) -> None:
-        self.supervisor = supervisor
+        self._supervisor = supervisor
         self.force_noise_n = force_noise_n
         self._rng = np.random.default_rng(seed)
         self._time = supervisor.time_us
 
     @property
+    def supervisor(self) -> Supervisor:
+        return self._supervisor
+
+    @property
     def time_us(self) -> int:
         return self._time
-
-    @property
-    def state(self) -> DriveState:
-        return self.supervisor.state
-
-    @property
-    def strategy(self) -> Strategy:
-        return self.supervisor.strategy
-
-    @property
-    def fault_bits(self) -> int:
-        return self.supervisor.fault_bits
-
-    @property
-    def identity(self) -> DriveIdentity:
-        return self.supervisor.identity
-
-    def command_force(
-        self, amplitude_n: float, frequency_hz: float, phase_deg: float
-    ) -> CommandOutcome:
-        return self.supervisor.command_force(self._time, amplitude_n, frequency_hz, phase_deg)
-
-    def control(self, request: int, strategy: int) -> CommandOutcome:
-        return self.supervisor.control(self._time, request, strategy)
-
-    def heartbeat(self) -> None:
-        self.supervisor.heartbeat(self._time)
 
     def advance(self, until_us: int) -> TelemetryBlock:
         start = self._time

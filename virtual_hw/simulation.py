@@ -22,13 +22,12 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from drivers.protocol import DriveState, Strategy
+from drivers.protocol import Strategy
 from virtual_hw.errors import VirtualHwError
 from virtual_hw.interface import (
     FAST_PERIOD_US,
     SLOW_PERIOD_US,
     STATUS_PERIOD_US,
-    CommandOutcome,
     DriveIdentity,
     TelemetryBlock,
 )
@@ -62,6 +61,7 @@ from virtual_hw.loops import (
 )
 from virtual_hw.parameters import ActuatorConfig, load_config
 from virtual_hw.plant import PLANT_STATES, X_PHIM, X_THL, initial_plant_state, side_parameters
+from virtual_hw.supervised_drive import SupervisedDrive
 from virtual_hw.supervisor import Supervisor
 
 RAD_S_TO_RPM = 60.0 / (2.0 * math.pi)
@@ -74,7 +74,7 @@ def _grid(start_exclusive: int, stop_inclusive: int, period: int) -> IntArray:
     return np.arange(first, stop_inclusive + 1, period, dtype=np.int64)
 
 
-class VirtualDrive:
+class VirtualDrive(SupervisedDrive):
     """Firmware + plant of the virtual actuator in drive time (implements DriveModel)."""
 
     def __init__(self, config: ActuatorConfig, *, strategy: Strategy | None = None,
@@ -138,22 +138,6 @@ class VirtualDrive:
         return self._time_us
 
     @property
-    def state(self) -> DriveState:
-        return self._supervisor.state
-
-    @property
-    def strategy(self) -> Strategy:
-        return self._supervisor.strategy
-
-    @property
-    def fault_bits(self) -> int:
-        return self._supervisor.fault_bits
-
-    @property
-    def identity(self) -> DriveIdentity:
-        return self._identity_for(self.strategy)
-
-    @property
     def step_us(self) -> int:
         return self._dt_us
 
@@ -171,18 +155,6 @@ class VirtualDrive:
         return DriveIdentity(firmware_version=self._firmware_version,
                              serial_number=self._serial, build_hash=self._build_hash,
                              strategy=strategy)
-
-    # -- commands -----------------------------------------------------------------
-    def command_force(self, amplitude_n: float, frequency_hz: float,
-                      phase_deg: float) -> CommandOutcome:
-        return self._supervisor.command_force(self._time_us, amplitude_n, frequency_hz,
-                                              phase_deg)
-
-    def control(self, request: int, strategy: int) -> CommandOutcome:
-        return self._supervisor.control(self._time_us, request, strategy)
-
-    def heartbeat(self) -> None:
-        self._supervisor.heartbeat(self._time_us)
 
     # -- simulation -----------------------------------------------------------------
     def advance(self, until_us: int) -> TelemetryBlock:

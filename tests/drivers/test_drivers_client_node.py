@@ -62,10 +62,12 @@ def test_lockstep_session_over_the_virtual_bus(client_bus: can.BusABC,
     with VirtualActuatorNode(node_bus, model, clock="lockstep"), \
             DriveClient(client_bus, clock="lockstep") as client:
         identity = client.identity()
+        expected_version = model.identity.version_string  # names the strategy selected now
         snap = run_session(client)
         status = client.status
         stats = client.stats
-    assert identity.version_string == model.identity.version_string
+    assert identity.version_string == expected_version
+    assert model.identity.strategy == Strategy.CROSS_COUPLED  # after select_strategy
     assert status is not None and status.state == DriveState.RUNNING
     assert status.strategy == Strategy.CROSS_COUPLED
     assert client.drive_time_us == RUNNING_AFTER_US + 400_000
