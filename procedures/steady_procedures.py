@@ -49,7 +49,22 @@ def _zero_level(frequency_hz: float) -> tuple[PlannedCommand, ...]:
     return (planned((0.0, frequency_hz, 0.0), "start level", {"frequency": "frequency_hz"}),)
 
 
-class MinimumForce(Procedure):
+class _ZeroForceHold(Procedure):
+    """Hold dtheta = pi at one frequency, observe, score the steady span."""
+
+    def planned_commands(self) -> tuple[PlannedCommand, ...]:
+        return _zero_level(self.parameters.frequency_hz)
+
+    def run(self, ctx: ProcedureContext) -> None:
+        p = self.parameters
+        _hold_at_zero(ctx, self, p.frequency_hz, p.settle_s, p.observe_s, p.spin_up_timeout_s)
+
+    def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
+        return score_steady(self, window, spec,
+                            observe_us=seconds_to_us(self.parameters.observe_s))
+
+
+class MinimumForce(_ZeroForceHold):
     name = "minimum_force"
     description = ("Residual force at dtheta = pi (commanded 0 N) at the rated frequency "
                    "(Table 4 minimum output force; paper Fig. 11(c)).")
@@ -62,19 +77,8 @@ class MinimumForce(Procedure):
                         optional=True),
     )
 
-    def planned_commands(self) -> tuple[PlannedCommand, ...]:
-        return _zero_level(self.parameters.frequency_hz)
 
-    def run(self, ctx: ProcedureContext) -> None:
-        p = self.parameters
-        _hold_at_zero(ctx, self, p.frequency_hz, p.settle_s, p.observe_s, p.spin_up_timeout_s)
-
-    def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
-        return score_steady(self, window, spec,
-                            observe_us=seconds_to_us(self.parameters.observe_s))
-
-
-class Synchronization(Procedure):
+class Synchronization(_ZeroForceHold):
     name = "synchronization"
     description = ("Speed and position synchronism of the two sides at dtheta = pi "
                    "(paper Fig. 11(a), (b)); informational limits.")
@@ -85,17 +89,6 @@ class Synchronization(Procedure):
         MeasurementDecl("position_difference_error", "rad",
                         "peak absolute error of the load position difference from pi"),
     )
-
-    def planned_commands(self) -> tuple[PlannedCommand, ...]:
-        return _zero_level(self.parameters.frequency_hz)
-
-    def run(self, ctx: ProcedureContext) -> None:
-        p = self.parameters
-        _hold_at_zero(ctx, self, p.frequency_hz, p.settle_s, p.observe_s, p.spin_up_timeout_s)
-
-    def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
-        return score_steady(self, window, spec,
-                            observe_us=seconds_to_us(self.parameters.observe_s))
 
 
 class FrequencyAccuracy(Procedure):

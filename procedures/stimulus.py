@@ -123,10 +123,9 @@ class StimulusParameters:
 
 
 @dataclass(frozen=True)
-class MinimumForceParameters(StimulusParameters):
-    """dtheta = pi at the rated frequency: commanded amplitude 0 N (paper Fig. 11(c))."""
+class ZeroForceHoldParameters(StimulusParameters):
+    """Hold dtheta = pi (commanded amplitude 0 N) at one frequency, then observe."""
 
-    procedure: ClassVar[str] = "minimum_force"
     frequency_hz: float = _param("Hz", "frequency", "frequency held at dtheta = pi")
     settle_s: float = _param("s", "duration", "hold before the observation")
     observe_s: float = _param("s", "positive_duration", "observation (scored)")
@@ -135,15 +134,17 @@ class MinimumForceParameters(StimulusParameters):
 
 
 @dataclass(frozen=True)
-class SynchronizationParameters(StimulusParameters):
+class MinimumForceParameters(ZeroForceHoldParameters):
+    """dtheta = pi at the rated frequency: commanded amplitude 0 N (paper Fig. 11(c))."""
+
+    procedure: ClassVar[str] = "minimum_force"
+
+
+@dataclass(frozen=True)
+class SynchronizationParameters(ZeroForceHoldParameters):
     """The paper's Fig. 11 conditions: reference dtheta = pi at the rated frequency."""
 
     procedure: ClassVar[str] = "synchronization"
-    frequency_hz: float = _param("Hz", "frequency", "frequency held at dtheta = pi")
-    settle_s: float = _param("s", "duration", "hold before the observation")
-    observe_s: float = _param("s", "positive_duration", "observation (scored)")
-    spin_up_timeout_s: float = _param("s", "positive_duration",
-                                      "longest wait for RUNNING (else a run error)")
 
 
 @dataclass(frozen=True)
