@@ -20,7 +20,7 @@ import json
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import can
 
@@ -177,5 +177,3 @@ def _params_attachment(config: ActuatorConfig) -> Attachment:
     return Attachment(f"virtual_actuator/{path.name}", data, VIRTUAL_PARAMS_MEDIA_TYPE)
 
 
-def describe_limits(limits: CommandLimits) -> dict[str, Any]:
-    return {f.name: getattr(limits, f.name) for f in dataclasses.fields(limits)}

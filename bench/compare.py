@@ -26,7 +26,6 @@ import math
 import statistics
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 from bench.run_record import MeasurementRecord, RunRecord
@@ -321,15 +320,6 @@ def format_number(value: float | None) -> str:
         return "-"
     return f"{value:.5g}"
 
-
-def load_runs(paths: Iterable[str | Path], score: Callable[[Path], RunRecord]) -> list[RunRecord]:
-    """Run records from ``.json`` files, and from recordings scored with ``score``."""
-    records: list[RunRecord] = []
-    for item in paths:
-        path = Path(item)
-        is_recording = path.suffix.lower() == ".mcap"
-        records.append(score(path) if is_recording else RunRecord.load(path))
-    return records
 
 
 def spec_rules(spec: Any) -> RuleLookup:

@@ -55,15 +55,10 @@ def spec_of_recording(path: str | Path) -> Any | None:
     return None
 
 
-def score_to_record(path: str | Path, spec: Any, spec_path: str | Path | None = None
-                    ) -> RunRecord:
-    """Score the recording at ``path`` against ``spec`` and build its run record."""
-    return score_with_warnings(path, spec, spec_path)[0]
-
-
 def score_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | None = None
                         ) -> tuple[RunRecord, tuple[str, ...]]:
-    """:func:`score_to_record`, and the warnings of reading and scoring the recording.
+    """Score the recording at ``path`` against ``spec``: its run record, and the warnings
+    of reading and scoring it.
 
     The warnings are the reader's (:attr:`bench.recording.Recording.warnings`: a
     truncated file, a skipped damaged chunk, an unusable attached DBC, ...) and those of

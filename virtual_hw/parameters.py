@@ -91,11 +91,6 @@ class LoadParameters:
         """m r of one eccentric wheel."""
         return self.eccentric_mass_kg * self.eccentric_radius_m
 
-    def max_force_n(self, frequency_hz: float) -> float:
-        """4 m r w^2: the force amplitude at dtheta = 0 (paper eq. 3)."""
-        omega = 2.0 * math.pi * frequency_hz
-        return 4.0 * self.eccentric_moment_kg_m * omega * omega
-
 
 @dataclass(frozen=True)
 class SensorParameters:
