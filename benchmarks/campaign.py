@@ -14,11 +14,18 @@ same in both. Target (issue 6): lockstep at least 20 times faster than realtime.
 A short lockstep warm-up run first compiles the numba kernels so their one-time cost
 is not charged to the lockstep measurement. Default procedures: the full campaign.
 The verdicts of both runs are printed too (they should agree).
+
+The machine is shared and its speed varies from minute to minute, so the lockstep
+campaign is run ``--repeat`` times (default 5), interleaved with the realtime run
+(half of the lockstep runs before it, half after), and the speed-up is quoted for
+the median lockstep run, with the slowest and fastest beside it. The realtime
+campaign is paced by the wall clock, so one run of it is enough.
 """
 
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
 import time
 from dataclasses import dataclass
@@ -69,37 +76,63 @@ def main() -> None:
                         choices=[s.label for s in Strategy])
     parser.add_argument("--lockstep-only", action="store_true",
                         help="run only the lockstep campaign (for profiling the lockstep path)")
+    parser.add_argument("--repeat", type=int, default=5,
+                        help="lockstep runs; the median one is quoted (default 5)")
     args = parser.parse_args()
+    if args.repeat < 1:
+        parser.error(f"--repeat: expected at least 1, but got {args.repeat}")
     procedures = tuple(args.procedure)
     strategy = Strategy.from_label(args.strategy)
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         root = Path(tmp)
         timed_campaign("lockstep", ("minimum_force",), strategy, root / "warmup")
-        lock = timed_campaign("lockstep", procedures, strategy, root / "lockstep")
+        before = (args.repeat + 1) // 2
+        locks = [timed_campaign("lockstep", procedures, strategy, root / f"lockstep{k}")
+                 for k in range(before)]
         if args.lockstep_only:
-            print(f"lockstep: wall {lock.wall_s:.2f} s, drive phase {lock.drive_phase_s:.2f} s, "
-                  f"drive time {lock.drive_time_s:.2f} s "
-                  f"({lock.drive_time_s / lock.drive_phase_s:.1f}x faster than realtime), "
-                  f"{lock.outcome}")
+            locks += [timed_campaign("lockstep", procedures, strategy, root / f"lockstep{k}")
+                      for k in range(before, args.repeat)]
+            for k, lock in enumerate(locks):
+                print(f"lockstep {k + 1}: wall {lock.wall_s:.2f} s, drive phase "
+                      f"{lock.drive_phase_s:.2f} s, drive time {lock.drive_time_s:.2f} s "
+                      f"({lock.drive_time_s / lock.drive_phase_s:.1f}x faster than realtime), "
+                      f"{lock.outcome}")
+            lock = median_run(locks)
+            print(f"median: drive phase {lock.drive_phase_s:.2f} s "
+                  f"({lock.drive_time_s / lock.drive_phase_s:.1f}x faster than realtime)")
             return
         real = timed_campaign("realtime", procedures, strategy, root / "realtime")
+        locks += [timed_campaign("lockstep", procedures, strategy, root / f"lockstep{k}")
+                  for k in range(before, args.repeat)]
+    lock = median_run(locks)
+    fastest = min(t.drive_phase_s for t in locks)
+    slowest = max(t.drive_phase_s for t in locks)
     print(f"campaign: {', '.join(procedures) or 'full Table 4 campaign'} "
           f"({strategy.label}, embedded virtual actuator)")
     print(f"{'clock':<9} {'wall s':>8} {'drive phase s':>14} {'drive time s':>13}  verdict")
-    for t in (lock, real):
+    for t in (*locks, real):
         print(f"{t.clock:<9} {t.wall_s:8.2f} {t.drive_phase_s:14.2f} {t.drive_time_s:13.2f}"
               f"  {t.outcome}")
     phase_ratio = real.drive_phase_s / lock.drive_phase_s if lock.drive_phase_s else float("inf")
     wall_ratio = real.wall_s / lock.wall_s if lock.wall_s else float("inf")
     verdict = "met" if phase_ratio >= TARGET_SPEED_UP else "NOT met"
-    print(f"speed-up lockstep vs realtime: drive phase {phase_ratio:.1f}x, "
-          f"whole run (incl. scoring) {wall_ratio:.1f}x "
+    print(f"speed-up lockstep vs realtime (median of {len(locks)} lockstep runs): drive phase "
+          f"{phase_ratio:.1f}x (slowest run {real.drive_phase_s / slowest:.1f}x, fastest "
+          f"{real.drive_phase_s / fastest:.1f}x), whole run (incl. scoring) {wall_ratio:.1f}x "
           f"(target >= {TARGET_SPEED_UP:g}x: {verdict})")
     for t in (lock, real):
         for problem in t.problems:
             print(f"  {t.clock}: {problem}")
-    if lock.outcome != real.outcome:
-        print(f"WARNING: verdicts differ: lockstep {lock.outcome}, realtime {real.outcome}")
+    outcomes = {t.outcome for t in (*locks, real)}
+    if len(outcomes) > 1:
+        print(f"WARNING: verdicts differ between runs: {sorted(outcomes)}")
+
+
+def median_run(runs: list[Timing]) -> Timing:
+    """The run with the median drive phase (the lower middle one for an even count)."""
+    ordered = sorted(runs, key=lambda t: t.drive_phase_s)
+    median = statistics.median_low([t.drive_phase_s for t in ordered])
+    return next(t for t in ordered if t.drive_phase_s == median)
 
 
 if __name__ == "__main__":

@@ -61,12 +61,18 @@ def command(baseline: tuple[Path, ...], candidate: tuple[Path, ...], spec_path: 
     from bench.exit_codes import ExitCode
     from bench.reports.compare_report import check_compare_format, render_comparison
     from bench.reports.terminal import stream_wants_colour
-    from bench.scored_recording import load_spec_for, read_run
+    from bench.scored_recording import load_spec_for, print_warnings, read_run_with_warnings
 
     fmt = check_compare_format(output_format)
     spec = load_spec_for(spec_path)
-    base = [read_run(p, spec, spec_path) for p in baseline]
-    cand = [read_run(p, spec, spec_path) for p in candidate]
+    runs = {}
+    for path in (*baseline, *candidate):  # each file's reader warnings, named, before the table
+        if path not in runs:
+            record, notes = read_run_with_warnings(path, spec, spec_path)
+            print_warnings([note if path.name in note else f"{path}: {note}" for note in notes])
+            runs[path] = record
+    base = [runs[p] for p in baseline]
+    cand = [runs[p] for p in candidate]
     comparison = compare_runs(base, cand, spec_rules(spec))
     for warning in comparison.warnings:
         click.echo(f"warning: {warning}", err=True)

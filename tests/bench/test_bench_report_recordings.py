@@ -226,3 +226,18 @@ def test_compare_recordings_finds_the_slow_build(recordings: dict[str, Path], tm
     data = json.loads(js.output)
     settle = next(m for m in data["measurements"] if m["name"] == "settling_time")
     assert settle["regression"] is True and settle["worse_by"] > 0.1
+
+
+def test_compare_names_the_file_a_reader_warning_is_about(recordings: dict[str, Path],
+                                                          tmp_path: Path,
+                                                          spec_module: Any) -> None:
+    whole = recordings["fast2"].read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(whole[: len(whole) - 200])  # the summary and footer are gone
+    result = CliRunner().invoke(
+        cli, ["compare", str(recordings["fast"]), "--candidate", str(cut)])
+    assert result.exit_code in (0, 1), result.output
+    warnings = [line for line in result.stderr.splitlines() if line.startswith("warning: ")]
+    assert any(cut.name in line and "bench recover" in line for line in warnings), result.stderr
+    assert not any(recordings["fast"].name in line for line in warnings), result.stderr
+    assert "settling_time" in result.stdout
