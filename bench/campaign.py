@@ -120,6 +120,9 @@ class CampaignSettings:
     operator: str | None = None
     virtual: VirtualActuatorSettings = field(default_factory=VirtualActuatorSettings)
     command_line: str = ""
+    # where the recorder decodes and writes (bench.recording.writer.RECORDER_WORKERS):
+    # a child process by default, so the recording work leaves the drive client's GIL
+    recorder_worker: str = "process"
 
     @property
     def bus_config(self) -> BusConfig | None:

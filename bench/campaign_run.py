@@ -149,7 +149,7 @@ class CampaignRun:
         name = recording_name(started, dut, st.strategy, self.index)
         path = unique_recording_path(directory, name)
         self.progress.run_started(self.index, st.repeat, str(path), self.session.description)
-        recorder = Recorder(path)
+        recorder = Recorder(path, worker=st.recorder_worker)
         self._recorder = recorder
         client.add_listener(recorder)
         self._identity = identity

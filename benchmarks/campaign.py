@@ -33,6 +33,7 @@ from pathlib import Path
 
 from bench.campaign import CampaignSettings, run_campaign
 from bench.recording import Recording
+from bench.recording.writer import RECORDER_WORKERS
 from drivers.protocol import Strategy
 
 TARGET_SPEED_UP = 20.0
@@ -49,10 +50,11 @@ class Timing:
 
 
 def timed_campaign(clock: str, procedures: tuple[str, ...], strategy: Strategy,
-                   out: Path) -> Timing:
+                   out: Path, recorder_worker: str = "process") -> Timing:
     settings = CampaignSettings(procedures=procedures, strategy=strategy, clock=clock,
                                 out_dir=out, report_formats=("json",),
-                                command_line="benchmarks/campaign.py")
+                                command_line="benchmarks/campaign.py",
+                                recorder_worker=recorder_worker)
     started = time.perf_counter()
     result = run_campaign(settings)
     wall = time.perf_counter() - started
@@ -76,6 +78,9 @@ def main() -> None:
                         choices=[s.label for s in Strategy])
     parser.add_argument("--lockstep-only", action="store_true",
                         help="run only the lockstep campaign (for profiling the lockstep path)")
+    parser.add_argument("--recorder-worker", default="process", choices=RECORDER_WORKERS,
+                        help="where the recorder decodes and writes (default: process, "
+                             "as bench run does)")
     parser.add_argument("--repeat", type=int, default=5,
                         help="lockstep runs; the median one is quoted (default 5)")
     args = parser.parse_args()
@@ -83,15 +88,19 @@ def main() -> None:
         parser.error(f"--repeat: expected at least 1, but got {args.repeat}")
     procedures = tuple(args.procedure)
     strategy = Strategy.from_label(args.strategy)
+    worker = args.recorder_worker
     with tempfile.TemporaryDirectory(prefix="bench-campaign-") as tmp:
         root = Path(tmp)
-        timed_campaign("lockstep", ("minimum_force",), strategy, root / "warmup")
+        timed_campaign("lockstep", ("minimum_force",), strategy, root / "warmup", worker)
         before = (args.repeat + 1) // 2
-        locks = [timed_campaign("lockstep", procedures, strategy, root / f"lockstep{k}")
-                 for k in range(before)]
+
+        def lockstep_runs(ks: range) -> list[Timing]:
+            return [timed_campaign("lockstep", procedures, strategy, root / f"lockstep{k}",
+                                   worker) for k in ks]
+
+        locks = lockstep_runs(range(before))
         if args.lockstep_only:
-            locks += [timed_campaign("lockstep", procedures, strategy, root / f"lockstep{k}")
-                      for k in range(before, args.repeat)]
+            locks += lockstep_runs(range(before, args.repeat))
             for k, lock in enumerate(locks):
                 print(f"lockstep {k + 1}: wall {lock.wall_s:.2f} s, drive phase "
                       f"{lock.drive_phase_s:.2f} s, drive time {lock.drive_time_s:.2f} s "
@@ -101,14 +110,13 @@ def main() -> None:
             print(f"median: drive phase {lock.drive_phase_s:.2f} s "
                   f"({lock.drive_time_s / lock.drive_phase_s:.1f}x faster than realtime)")
             return
-        real = timed_campaign("realtime", procedures, strategy, root / "realtime")
-        locks += [timed_campaign("lockstep", procedures, strategy, root / f"lockstep{k}")
-                  for k in range(before, args.repeat)]
+        real = timed_campaign("realtime", procedures, strategy, root / "realtime", worker)
+        locks += lockstep_runs(range(before, args.repeat))
     lock = median_run(locks)
     fastest = min(t.drive_phase_s for t in locks)
     slowest = max(t.drive_phase_s for t in locks)
     print(f"campaign: {', '.join(procedures) or 'full Table 4 campaign'} "
-          f"({strategy.label}, embedded virtual actuator)")
+          f"({strategy.label}, embedded virtual actuator, recorder worker: {worker})")
     print(f"{'clock':<9} {'wall s':>8} {'drive phase s':>14} {'drive time s':>13}  verdict")
     for t in (*locks, real):
         print(f"{t.clock:<9} {t.wall_s:8.2f} {t.drive_phase_s:14.2f} {t.drive_time_s:13.2f}"

@@ -2,7 +2,8 @@
 
 It owns nothing but a python-can bus given by the caller (who also shuts it
 down). :meth:`DriveClient.start` starts a ``can.Notifier`` that feeds every
-received frame through the E2E :class:`drivers.codec.Receiver`, and the
+received frame to the receive side (:mod:`drivers.receive_side`: listeners, E2E
+checks, telemetry batches, status and acknowledgements), and the
 heartbeat as a python-can cyclic task whose modifier rewrites counter and CRC
 each period. Listeners added with :meth:`DriveClient.add_listener` see every
 frame in both directions (sent frames with ``is_rx=False``): the recorder is
@@ -25,7 +26,7 @@ from typing import Literal
 
 import can
 
-from drivers.codec import Codec, Receiver, Transmitter
+from drivers.codec import Codec, Transmitter
 from drivers.drive_records import (
     Ack,
     DriveStatusValues,
@@ -33,7 +34,6 @@ from drivers.drive_records import (
     enum_or_int,
     format_drive_time,
 )
-from drivers.drive_time import extend_u32
 from drivers.e2e import FrameStats
 from drivers.errors import (
     BusError,
@@ -47,13 +47,16 @@ from drivers.limits import CommandLimits
 from drivers.protocol import (
     BenchState,
     CommandKind,
-    CommandResult,
     ControlRequest,
     DriveState,
     Strategy,
 )
-from drivers.telemetry_batch import TelemetryBatch
-from drivers.telemetry_buffer import TelemetrySnapshot, TelemetryStore
+from drivers.receive_side import (
+    WAIT_POLL_S,
+    ReceiveListener,
+    ReceiveSide,
+)
+from drivers.telemetry_buffer import TelemetrySnapshot
 
 log = logging.getLogger(__name__)
 
@@ -67,31 +70,9 @@ PROGRESS_INTERVAL_S = 0.2  # progress hook at most 5 times per wall second
 # inside the drive's 250 ms watchdog (a grant counts as a heartbeat) and the procedures'
 # own 100 ms hold steps (procedures/drive_steps.py HOLD_CHUNK_US).
 DEFAULT_GRANT_STEP_US = 100_000
-_WAIT_POLL_S = 0.05  # condition waits wake at least this often to check timeouts
-# Telemetry frames are checked and decoded in batches (drivers/telemetry_batch.py). A batch
-# is flushed at this many frames (about 0.2 s of telemetry: bounds the work per flush and
-# the frames a reader waits for), when its first frame is older than the clock's age below,
-# whenever telemetry, stats or drive time are read, and before a DriveStatus/CommandStatus
-# whose drive time it could change. realtime: 2 ms, so the drive time from telemetry lags
-# the bus by a few ms at most (below the host's own jitter); lockstep: drive time comes from
-# the end-of-grant DriveStatus, the age only bounds how stale a batch gets (about 0.1 s).
-TELEMETRY_BATCH_FRAMES = 512
-TELEMETRY_BATCH_AGE_S: dict[str, float] = {"realtime": 0.002, "lockstep": 0.1}
+_WAIT_POLL_S = WAIT_POLL_S
 
 ProgressHook = Callable[[int, float | None], None]
-
-
-class _ClientListener(can.Listener):
-    """Adapter from the python-can Notifier to the client."""
-
-    def __init__(self, client: DriveClient) -> None:
-        self._client = client
-
-    def on_message_received(self, msg: can.Message) -> None:
-        self._client._on_bus_message(msg)
-
-    def on_error(self, exc: Exception) -> None:
-        self._client._on_bus_error(exc)
 
 
 class DriveClient:
@@ -131,40 +112,25 @@ class DriveClient:
         self.progress = progress
 
         self._transmitter = Transmitter(self.codec)
-        self._receiver = Receiver(self.codec)
-        self._store = TelemetryStore(history_s)
-        self._batch = TelemetryBatch(self.codec, self._receiver, self._store)
-        self._batch_started = 0.0
-        self._batch_age_s = TELEMETRY_BATCH_AGE_S[clock]
-        self._cond = threading.Condition()
+        self._rx = ReceiveSide(self.codec, clock, history_s)
+        self._cond = self._rx.cond  # guards the receive side's state and the commands below
         self._tx_lock = threading.Lock()
         self._own_send_lock = threading.Lock()
-        self._listener_lock = threading.RLock()
-        self._listeners: list[can.Listener] = []
         self._notifier: can.Notifier | None = None
         self._heartbeat_task: can.broadcastmanager.CyclicSendTaskABC | None = None
         self._heartbeat_counter = 0
         self._bench_state = BenchState.IDLE
         self._started = False
         self._closed = False
-        # state below is guarded by self._cond
-        self._drive_time: int | None = None
-        self._status_time: int | None = None
-        self._grant_raw: int | None = None  # GrantUntil of the slice being waited for
-        self._grant_done = False
-        self._status: DriveStatusValues | None = None
-        self._last_valid_wall = time.monotonic()
+        # guarded by self._cond
         self._sequence = 0
         self._pending: dict[int, tuple[CommandKind, str]] = {}
-        self._acks: dict[int, Ack] = {}
-        self._identity_pages: dict[int, Mapping[str, float]] = {}
-        self._bus_error: Exception | None = None
         self._last_progress_wall = 0.0
-        self.error_frames = 0  # error frames reported by the interface (not data, not fatal)
-        self._handlers: dict[str, Callable[[Mapping[str, float]], None]] = {
-            "DriveStatus": self._on_status, "CommandStatus": self._on_command_status,
-            "Identity": self._on_identity,
-        }
+
+    @property
+    def error_frames(self) -> int:
+        """Error frames reported by the interface (not data, not fatal)."""
+        return self._rx.error_frames
 
     # -- lifecycle -----------------------------------------------------------
     def start(self) -> DriveClient:
@@ -174,7 +140,8 @@ class DriveClient:
         if self._started:
             return self
         self._started = True
-        self._notifier = can.Notifier(self.bus, [_ClientListener(self)], timeout=_WAIT_POLL_S)
+        listener = ReceiveListener(self._rx, self.bus, self._on_bus_error)
+        self._notifier = can.Notifier(self.bus, [listener], timeout=_WAIT_POLL_S)
         first = can.Message(
             arbitration_id=self.codec.frame_id("Heartbeat"), is_extended_id=False,
             data=self.codec.encode("Heartbeat", {"BenchState": int(self._bench_state)}, 0),
@@ -188,9 +155,7 @@ class DriveClient:
     def _on_heartbeat_error(self, exc: Exception) -> bool:
         """The heartbeat could not be sent (bus gone): tell the waiting caller, stop it."""
         log.warning("heartbeat send failed, heartbeat stopped: %s", exc)
-        with self._cond:
-            self._bus_error = exc
-            self._cond.notify_all()
+        self._rx.on_bus_error(exc)
         return False  # without an on_error python-can re-raises in its thread (a traceback)
 
     def close(self) -> None:
@@ -218,20 +183,15 @@ class DriveClient:
     # -- listeners and sending ----------------------------------------------
     def add_listener(self, listener: can.Listener) -> None:
         """``listener`` gets every received frame and every frame this client sends."""
-        with self._listener_lock:
-            self._listeners.append(listener)
+        with self._rx.listener_lock:
+            self._rx.listeners.append(listener)
 
     def remove_listener(self, listener: can.Listener) -> None:
-        with self._listener_lock:
-            self._listeners.remove(listener)
+        with self._rx.listener_lock:
+            self._rx.listeners.remove(listener)
 
     def _dispatch(self, msg: can.Message) -> None:
-        with self._listener_lock:
-            for listener in self._listeners:
-                try:
-                    listener.on_message_received(msg)
-                except Exception:  # a broken listener must not stop the bench
-                    log.exception("listener %r failed", listener)
+        self._rx.dispatch(msg)
 
     @staticmethod
     def _sent_copy(msg: can.Message) -> can.Message:
@@ -273,102 +233,18 @@ class DriveClient:
 
     # -- receiving -----------------------------------------------------------
     def _on_bus_message(self, msg: can.Message) -> None:
-        self._dispatch(msg)
-        if msg.is_error_frame or msg.is_remote_frame:
-            if msg.is_error_frame:
-                self.error_frames += 1  # counted, recorded by the listeners, never fatal
-            return
-        frame_id = msg.arbitration_id
-        with self._cond:  # the receiver and the batch are also used by flushing readers
-            if not msg.is_extended_id and self._batch.accepts(frame_id, len(msg.data)):
-                now = time.monotonic()
-                pending = self._batch.add(frame_id, bytes(msg.data), self._drive_time, now)
-                if pending == 1:
-                    self._batch_started = now
-                elif (pending >= TELEMETRY_BATCH_FRAMES
-                      or now - self._batch_started >= self._batch_age_s):
-                    self._flush_telemetry()
-                return
-            try:
-                frame = self._receiver.receive(msg)
-            except Exception:
-                log.exception("cannot decode frame 0x%03X", frame_id)
-                return
-            handler = self._handlers.get(frame.name)
-            if frame.signals is None or handler is None:
-                return
-            handler(frame.signals)
-            self._last_valid_wall = time.monotonic()
-            self._cond.notify_all()
-
-    def _flush_telemetry(self) -> None:
-        """Check, decode and store the pending telemetry (call with ``self._cond`` held)."""
-        if not len(self._batch):
-            return
-        try:
-            latest, arrival = self._batch.flush()
-        except Exception:
-            log.exception("cannot decode a batch of telemetry frames")
-            return
-        if latest is not None:
-            self._observe(latest)
-        if arrival is not None:  # valid telemetry arrived then (not now: at its arrival)
-            self._last_valid_wall = max(self._last_valid_wall, arrival)
-            self._cond.notify_all()
+        """One received frame (the notifier's listener hands over bursts instead)."""
+        self._rx.on_messages([msg])
 
     def _on_bus_error(self, exc: Exception) -> None:
-        with self._cond:
-            self._bus_error = exc
-            self._cond.notify_all()
+        self._rx.on_bus_error(exc)
         time.sleep(_WAIT_POLL_S)  # do not spin on a broken bus
 
-    def _full_u32(self, value: float) -> int:
-        """A u32 drive time on the full timeline (call with ``self._cond`` held)."""
-        raw = int(value)
-        if not self._batch.settled(self._drive_time, raw):  # pending frames could move it
-            self._flush_telemetry()
-        return raw if self._drive_time is None else extend_u32(raw, self._drive_time)
+    def _flush_telemetry(self) -> None:
+        self._rx.flush_telemetry_locked()
 
     def _settle_drive_time(self) -> None:
-        """Flush pending telemetry if it could raise the drive time (``self._cond`` held)."""
-        if not self._batch.settled(self._drive_time):
-            self._flush_telemetry()
-
-    def _observe(self, time_us: int) -> None:
-        if self._drive_time is None or time_us > self._drive_time:
-            self._drive_time = time_us
-
-    def _on_status(self, s: Mapping[str, float]) -> None:
-        t = self._full_u32(s["DriveTime"])
-        self._status = DriveStatusValues(
-            state=enum_or_int(DriveState, s["State"]),
-            strategy=enum_or_int(Strategy, s["Strategy"]),
-            fault_bits=int(s["FaultBits"]), last_sequence=int(s["LastSequence"]),
-            drive_time_us=t,
-        )
-        self._store.status.append(t, int(s["State"]), int(s["FaultBits"]))
-        self._status_time = t if self._status_time is None else max(self._status_time, t)
-        if int(s["DriveTime"]) == self._grant_raw:
-            self._grant_done = True
-        self._observe(t)
-        self._batch.mark(t)
-
-    def _on_command_status(self, s: Mapping[str, float]) -> None:
-        kind = enum_or_int(CommandKind, s["Kind"])
-        if kind == CommandKind.NONE:
-            return
-        sequence = int(s["Sequence"])
-        applied = int(s["AppliedTime"])
-        if not self._batch.settled(self._drive_time, applied):
-            self._flush_telemetry()
-        reference = self._drive_time if self._drive_time is not None else 0
-        self._acks[sequence] = Ack(
-            sequence=sequence, kind=kind, result=enum_or_int(CommandResult, s["Result"]),
-            applied_time_us=extend_u32(applied, reference),
-        )
-
-    def _on_identity(self, s: Mapping[str, float]) -> None:
-        self._identity_pages[int(s["Page"])] = dict(s)
+        self._rx.settle_drive_time_locked()
 
     # -- state ---------------------------------------------------------------
     @property
@@ -376,41 +252,41 @@ class DriveClient:
         """Latest observed drive time (full, unwrapped; 0 before any telemetry)."""
         with self._cond:
             self._settle_drive_time()
-            return self._drive_time if self._drive_time is not None else 0
+            return self._rx.drive_time if self._rx.drive_time is not None else 0
 
     @property
     def has_drive_time(self) -> bool:
         with self._cond:
             self._settle_drive_time()
-            return self._drive_time is not None
+            return self._rx.drive_time is not None
 
     @property
     def status(self) -> DriveStatusValues | None:
         """Latest DriveStatus, or ``None`` before the first one."""
         with self._cond:
-            return self._status
+            return self._rx.status
 
     @property
     def stats(self) -> FrameStats:
         """Counts of received frames by E2E outcome (refused frames are never used)."""
         with self._cond:
             self._flush_telemetry()
-            return self._receiver.stats
+            return self._rx.receiver.stats
 
     def telemetry(self) -> TelemetrySnapshot:
         """Copy of the recent telemetry (last ``history_s`` seconds) as numpy arrays."""
         with self._cond:
             self._flush_telemetry()
-        return self._store.snapshot()
+        return self._rx.store.snapshot()
 
     def clear_telemetry(self) -> None:
         with self._cond:
             self._flush_telemetry()
-            self._store.clear()
+            self._rx.store.clear()
 
     def _check_bus(self) -> None:
-        if self._bus_error is not None:
-            exc, self._bus_error = self._bus_error, None
+        if self._rx.bus_error is not None:
+            exc, self._rx.bus_error = self._rx.bus_error, None
             raise BusError(f"CAN bus receive failed: {exc}") from exc
 
     # -- commands ------------------------------------------------------------
@@ -419,7 +295,7 @@ class DriveClient:
         with self._cond:
             sequence = self._sequence
             self._sequence = (sequence + 1) % SEQUENCE_MODULO
-            self._acks.pop(sequence, None)
+            self._rx.acks.pop(sequence, None)
             self._pending[sequence] = (kind, description)
         self._send(name, {**signals, "Sequence": sequence})
         return sequence
@@ -479,7 +355,7 @@ class DriveClient:
         with self._cond:
             kind, description = self._pending.get(sequence, (None, f"command {sequence}"))
             while True:
-                ack = self._acks.get(sequence)
+                ack = self._rx.acks.get(sequence)
                 if ack is not None and (kind is None or ack.kind == kind):
                     break
                 self._check_bus()
@@ -500,20 +376,20 @@ class DriveClient:
     def identity(self, timeout_s: float = 1.0) -> Identity:
         """Ask for and assemble the drive's identity (three Identity pages)."""
         with self._cond:
-            self._identity_pages.clear()
+            self._rx.identity_pages.clear()
         self._send("IdentityRequest", {})
         deadline = time.monotonic() + timeout_s
         with self._cond:
-            while not {0, 1, 2} <= self._identity_pages.keys():
+            while not {0, 1, 2} <= self._rx.identity_pages.keys():
                 self._check_bus()
                 remaining = deadline - time.monotonic()
                 if remaining <= 0:
-                    got = sorted(self._identity_pages)
+                    got = sorted(self._rx.identity_pages)
                     raise TelemetryTimeout(
                         f"no identity from the drive within {timeout_s:g} s "
                         f"(expected pages 0, 1, 2, but got {got or 'none'})")
                 self._cond.wait(min(remaining, _WAIT_POLL_S))
-            p0, p1, p2 = (self._identity_pages[i] for i in range(3))
+            p0, p1, p2 = (self._rx.identity_pages[i] for i in range(3))
         return Identity(
             firmware_version=(int(p0["FirmwareMajor"]), int(p0["FirmwareMinor"]),
                               int(p0["FirmwarePatch"])),
@@ -536,11 +412,11 @@ class DriveClient:
             with self._cond:
                 self._check_fault(allow_fault)
                 self._settle_drive_time()
-                now = self._drive_time if self._drive_time is not None else 0
-                known = self._drive_time is not None
+                now = self._rx.drive_time if self._rx.drive_time is not None else 0
+                known = self._rx.drive_time is not None
                 done = known and now >= target
                 slice_end = min(target, now + self.grant_step_us)
-                self._grant_raw, self._grant_done = slice_end & U32_MASK, False
+                self._rx.grant_raw, self._rx.grant_done = slice_end & U32_MASK, False
             if done:
                 return now
             if self.clock == "lockstep":
@@ -554,14 +430,14 @@ class DriveClient:
             self._report_progress()
 
     def _status_reached(self, time_us: int) -> bool:
-        return self._grant_done or (self._status_time is not None
-                                    and self._status_time >= time_us)
+        return self._rx.grant_done or (self._rx.status_time is not None
+                                    and self._rx.status_time >= time_us)
 
     def _grant_answered(self, time_us: int) -> bool:
-        return self._grant_done
+        return self._rx.grant_done
 
     def _time_reached(self, time_us: int) -> bool:
-        return self._drive_time is not None and self._drive_time >= time_us
+        return self._rx.drive_time is not None and self._rx.drive_time >= time_us
 
     def _wait_for(self, reached: Callable[[int], bool], time_us: int, allow_fault: bool) -> None:
         started = time.monotonic()
@@ -573,14 +449,14 @@ class DriveClient:
                     break
                 self._check_fault(allow_fault)
                 self._check_bus()
-                idle = time.monotonic() - max(self._last_valid_wall, started)
+                idle = time.monotonic() - max(self._rx.last_valid_wall, started)
                 if idle >= self.telemetry_timeout_s:
                     self._flush_telemetry()
-                    idle = time.monotonic() - max(self._last_valid_wall, started)
+                    idle = time.monotonic() - max(self._rx.last_valid_wall, started)
                 if idle >= self.telemetry_timeout_s:
                     raise TelemetryTimeout(
                         f"no telemetry from the drive for {self.telemetry_timeout_s:g} s "
-                        f"(last drive time {format_drive_time(self._drive_time)})")
+                        f"(last drive time {format_drive_time(self._rx.drive_time)})")
                 self._cond.wait(min(_WAIT_POLL_S, self.telemetry_timeout_s - idle))
                 if self.progress is not None and self._progress_due():
                     self._cond.release()
@@ -590,7 +466,7 @@ class DriveClient:
                         self._cond.acquire()
 
     def _check_fault(self, allow_fault: bool) -> None:
-        status = self._status
+        status = self._rx.status
         if allow_fault or status is None or status.state != DriveState.FAULT:
             return
         names = ", ".join(status.fault_names) or "no fault bits set"
@@ -606,7 +482,7 @@ class DriveClient:
             return
         self._last_progress_wall = time.monotonic()
         now = self.drive_time_us  # flushes pending telemetry
-        self.progress(now, self._store.force_amplitude_estimate())
+        self.progress(now, self._rx.store.force_amplitude_estimate())
 
 
 __all__ = ["CLOCK_MODES", "Ack", "ClockMode", "DriveClient", "DriveStatusValues", "Identity",

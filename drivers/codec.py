@@ -3,8 +3,11 @@
 Everything that turns signal values into frame bytes, or back, goes through
 here; the DBC is the only definition of the wire format. Two paths:
 
-* scalar (:meth:`Codec.encode`, :class:`Transmitter`, :class:`Receiver`) built
-  on cantools, for commands and for checking frames one at a time;
+* scalar (:meth:`Codec.encode`, :class:`Transmitter`, :class:`Receiver`), for
+  commands and for checking frames one at a time: cantools' arithmetic and range
+  checks, done by :mod:`drivers.scalar_codec` from layouts precomputed per message
+  (cantools itself for multiplexed messages and for anything out of the ordinary,
+  which then gives cantools' own error);
 * vectorised (:meth:`Codec.encode_rows`, :meth:`Codec.decode_rows`) over numpy
   arrays of frames, for bulk telemetry (virtual actuator) and for reading
   recordings. Its bit layout is derived from the same cantools database.
@@ -33,6 +36,7 @@ from drivers.e2e import (
     crc8_rows,
 )
 from drivers.errors import ProtocolError
+from drivers.scalar_codec import ScalarMessageCodec
 
 CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "Counter"
@@ -142,6 +146,12 @@ class Codec:
                                                for s in message.signals)
             self._check_e2e_layout(message)
         self._matrix: dict[str, _MatrixLayout | None] = {}
+        self._scalar: dict[str, ScalarMessageCodec] = {}
+        for message in self.database.messages:
+            fast = ScalarMessageCodec.build(message)
+            if fast is not None:
+                self._scalar[message.name] = fast
+        self._scalar_by_id = {fast.frame_id: fast for fast in self._scalar.values()}
 
     # -- lookup ------------------------------------------------------------
     @property
@@ -173,7 +183,16 @@ class Codec:
 
     # -- scalar path -------------------------------------------------------
     def encode(self, name: str, signals: Mapping[str, float], counter: int) -> bytes:
-        """Encode a frame's data: values range-checked by cantools, then counter and CRC."""
+        """Encode a frame's data: values range-checked as cantools does, then counter and CRC."""
+        fast = self._scalar.get(name)
+        if fast is not None:
+            data = fast.encode(signals, counter)
+            if data is not None:
+                return data
+        return self._encode_cantools(name, signals, counter)
+
+    def _encode_cantools(self, name: str, signals: Mapping[str, float], counter: int) -> bytes:
+        """:meth:`encode` through cantools (the reference; gives the errors)."""
         message = self.message(name)
         values: dict[str, float] = {s.name: 0 for s in message.signals
                                     if not s.multiplexer_ids}
@@ -200,6 +219,15 @@ class Codec:
 
     def decode(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
         """Decode a frame that passed :meth:`check` (raw enums as integers)."""
+        fast = self._scalar_by_id.get(frame_id)
+        if fast is not None:
+            values = fast.decode(data)
+            if values is not None:
+                return values
+        return self._decode_cantools(frame_id, data)
+
+    def _decode_cantools(self, frame_id: int, data: bytes | bytearray) -> dict[str, float]:
+        """:meth:`decode` through cantools (the reference)."""
         message = self._by_id.get(frame_id)
         if message is None:
             raise ProtocolError(f"expected a frame ID of the DBC, but got 0x{frame_id:03X}")

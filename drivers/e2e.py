@@ -61,15 +61,63 @@ def crc8(frame_id: int, payload: bytes | bytearray | memoryview) -> int:
     return crc ^ CRC8_XOR_OUT
 
 
-def crc8_rows(frame_id: int, rows: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
-    """Vectorised :func:`crc8` over frames stacked as rows ``(n, dlc)``; byte 0 is skipped."""
-    n = rows.shape[0]
-    crc = np.full(n, CRC8_INIT, dtype=np.uint8)
+def crc8_id_state(frame_id: int) -> int:
+    """The CRC register after the data ID: :func:`crc8_payload` continues from it."""
+    crc = CRC8_INIT
     for byte in (frame_id & 0xFF, (frame_id >> 8) & 0xFF):
-        crc = _TABLE_NP[crc ^ np.uint8(byte)]
-    for col in range(1, rows.shape[1]):
-        crc = _TABLE_NP[crc ^ rows[:, col]]
-    return crc ^ np.uint8(CRC8_XOR_OUT)
+        crc = _TABLE[crc ^ byte]
+    return crc
+
+
+def crc8_payload(id_state: int, payload: bytes | bytearray | memoryview) -> int:
+    """:func:`crc8` of a frame from its :func:`crc8_id_state` (the data ID part done once)."""
+    crc = id_state
+    table = _TABLE
+    for byte in payload:
+        crc = table[crc ^ byte]
+    return crc ^ CRC8_XOR_OUT
+
+
+def _byte_position_tables(length: int) -> npt.NDArray[np.uint8]:
+    """``T[j, b]``: what byte value ``b`` at payload position ``j`` adds to the CRC.
+
+    The CRC register is linear over GF(2) in (initial state, payload), so for a fixed
+    payload length ``crc8_payload(s, p) == crc8_payload(s, zeros) ^ XOR_j T[j, p[j]]``
+    with ``T[j, b] = crc8_payload(0, b at j) ^ crc8_payload(0, zeros)``.
+    """
+    zeros = bytes(length)
+    base = crc8_payload(0, zeros)
+    table = np.zeros((length, 256), dtype=np.uint8)
+    for j in range(length):
+        for value in range(256):
+            payload = bytearray(length)
+            payload[j] = value
+            table[j, value] = crc8_payload(0, payload) ^ base
+    return table
+
+
+_POSITION_TABLES: dict[int, npt.NDArray[np.uint8]] = {}
+_POSITIONS: dict[int, npt.NDArray[np.intp]] = {}
+
+
+def crc8_rows(frame_id: int, rows: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint8]:
+    """Vectorised :func:`crc8` over frames stacked as rows ``(n, dlc)``; byte 0 is skipped.
+
+    Uses the linearity of the CRC (see :func:`_byte_position_tables`): one table
+    lookup for all bytes of all rows and one XOR reduction, not a pass per byte.
+    """
+    n, dlc = rows.shape[0], rows.shape[1]
+    length = dlc - 1
+    constant = crc8_payload(crc8_id_state(frame_id), bytes(max(length, 0)))
+    if length <= 0 or n == 0:
+        return np.full(n, constant, dtype=np.uint8)
+    table = _POSITION_TABLES.get(length)
+    if table is None:  # flat: entry 256 j + b is T[j, b]
+        table = _POSITION_TABLES[length] = _byte_position_tables(length).reshape(-1)
+        _POSITIONS[length] = np.arange(length, dtype=np.intp) * 256
+    terms = table[_POSITIONS[length] + rows[:, 1:]]
+    crc: npt.NDArray[np.uint8] = np.bitwise_xor.reduce(terms, axis=1) ^ np.uint8(constant)
+    return crc
 
 
 class FrameCheck(enum.Enum):

@@ -99,6 +99,10 @@ class TelemetryBatch:
     def __len__(self) -> int:
         return self._count
 
+    def stream_lengths(self) -> tuple[tuple[int, int], ...]:
+        """``(frame ID, DBC length)`` of each telemetry message this batch takes."""
+        return tuple((s.frame_id, s.length) for s in self._streams.values())
+
     def accepts(self, frame_id: int, length: int) -> bool:
         """True for a standard-ID telemetry frame of the DBC length (others: scalar path)."""
         stream = self._streams.get(frame_id)

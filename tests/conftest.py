@@ -5,14 +5,18 @@ a grace period fail the test when they are non-daemon, or are python-can
 Notifier / cyclic-send threads (daemon threads that outlive their owner keep
 reading or writing a bus). Virtual-bus endpoints (``can.interfaces.virtual``)
 opened during the test and not shut down fail it too, and so do endpoints of the
-project's ``inprocess`` interface (virtual_hw/inprocess_bus.py).
+project's ``inprocess`` interface (virtual_hw/inprocess_bus.py), and recorder worker
+processes (bench/recording/sink_worker.py) started by this process and still running
+(Linux: read from /proc; elsewhere not checked).
 """
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import can.interfaces.virtual as virtual_interface
 import pytest
@@ -31,6 +35,22 @@ def _suspect(thread: threading.Thread) -> bool:
     )
 
 
+def _sink_workers() -> set[int]:
+    """Live (not zombie) recorder workers whose parent is this process."""
+    found: set[int] = set()
+    me = str(os.getpid())
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+            if fields[1] != me or fields[0] == "Z":
+                continue
+            if b"bench.recording.sink_worker" in (stat.parent / "cmdline").read_bytes():
+                found.add(int(stat.parent.name))
+        except (OSError, IndexError, ValueError):
+            continue
+    return found
+
+
 def _virtual_endpoints() -> dict[str, int]:
     with virtual_interface.channels_lock:
         endpoints = {str(ch): len(queues) for ch, queues in virtual_interface.channels.items()}
@@ -44,11 +64,13 @@ def _virtual_endpoints() -> dict[str, int]:
 def no_leaked_threads_or_buses() -> Iterator[None]:
     threads_before = set(threading.enumerate())
     buses_before = _virtual_endpoints()
+    workers_before = _sink_workers()
     yield
     deadline = time.monotonic() + LEAK_GRACE_S
     while True:
         leaked = [t for t in threading.enumerate() if t not in threads_before and _suspect(t)]
-        if not leaked or time.monotonic() >= deadline:
+        workers = _sink_workers() - workers_before
+        if (not leaked and not workers) or time.monotonic() >= deadline:
             break
         time.sleep(0.02)
     buses = {ch: n - buses_before.get(ch, 0) for ch, n in _virtual_endpoints().items()
@@ -56,6 +78,9 @@ def no_leaked_threads_or_buses() -> Iterator[None]:
     problems = []
     if leaked:
         problems.append("threads still running: " + ", ".join(sorted(t.name for t in leaked)))
+    if workers:
+        problems.append("recorder worker processes still running: "
+                        + ", ".join(str(pid) for pid in sorted(workers)))
     if buses:
         problems.append("virtual buses not shut down: "
                         + ", ".join(f"{ch!r} x{n}" for ch, n in sorted(buses.items())))

@@ -22,6 +22,9 @@ Sharing rules (what makes it safe without deep copies):
   messages are then handed on as they are, without even the flat copy (``send`` sets
   their timestamp, channel and ``is_rx``).
 
+A ``share_sent`` sender may also hand over many frames at once with ``send_batch``
+(one timestamp, one wake-up of each reader; the node sends each grant's telemetry so).
+
 Timestamps are the host time of ``send`` (``preserve_timestamps=True`` keeps the
 sender's), ``is_rx`` is True and ``channel`` is the channel name, as with ``virtual``.
 Receive queues are unbounded, as with ``virtual``'s default.
@@ -55,6 +58,12 @@ class _Endpoint:
     def put(self, msg: can.Message) -> None:
         self.queue.append(msg)
         if self.waiting:  # only then is the lock worth taking
+            with self.ready:
+                self.ready.notify()
+
+    def put_many(self, msgs: list[can.Message]) -> None:
+        self.queue.extend(msgs)
+        if self.waiting:
             with self.ready:
                 self.ready.notify()
 
@@ -146,6 +155,32 @@ class InProcessBus(can.BusABC):
             if shared is None:
                 shared = _flat_copy(msg, stamp, self.channel_id, True)
             endpoint.put(shared)
+
+    def send_batch(self, msgs: list[can.Message]) -> None:
+        """Send ``msgs`` in order, as ``send`` each would, with one timestamp and one wake-up.
+
+        For a ``share_sent`` bus only (others: ``send`` one by one): the messages are
+        handed over to the receivers, stamped with the host time of this call. Receivers
+        see them in order, after anything sent before and before anything sent after.
+        """
+        self._check_open()
+        if not self.share_sent:
+            for msg in msgs:
+                self.send(msg)
+            return
+        channel = self.channel_id
+        own = self._endpoint
+        if not self.preserve_timestamps:
+            stamp = time.time()
+            for msg in msgs:
+                msg.timestamp = stamp
+        if self.receive_own_messages:
+            own.put_many([_flat_copy(msg, msg.timestamp, channel, False) for msg in msgs])
+        for msg in msgs:
+            msg.channel, msg.is_rx = channel, True
+        for endpoint in tuple(self._peers):
+            if endpoint is not own:
+                endpoint.put_many(msgs)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         queue = self._endpoint.queue

@@ -38,7 +38,7 @@ import can
 import numpy as np
 import numpy.typing as npt
 
-from drivers.codec import Codec, ReceivedFrame, Receiver
+from drivers.codec import Codec, ReceivedFrame, Receiver, SignalLayout
 from drivers.drive_time import extend_u32
 from drivers.protocol import PROTOCOL_VERSION, CommandKind, CommandResult
 from virtual_hw.errors import VirtualHwError
@@ -77,6 +77,13 @@ class CommandStatusRecord:
 
 class NodeError(VirtualHwError, RuntimeError):
     """The node's thread failed."""
+
+
+def _carried_range(sig: SignalLayout) -> tuple[float, float]:
+    """The physical range a scaled signal's bits carry: its raw limits times scale plus offset."""
+    lo = -(1 << (sig.length - 1)) if sig.signed else 0
+    hi = ((1 << (sig.length - 1)) - 1) if sig.signed else (1 << sig.length) - 1
+    return lo * sig.scale + sig.offset, hi * sig.scale + sig.offset
 
 
 def _drive_time(time_s: float | None) -> int | None:
@@ -120,6 +127,9 @@ class VirtualActuatorNode:
         self._lock = threading.Lock()
         self._dropout = self._dropout_window(link_defects)
         self._silent_from = _drive_time(link_defects.stop_answering_at_s)
+        self._frame_ids = {name: self.codec.frame_id(name) for name in self.codec.message_names}
+        self._limits = {(name, sig.name): _carried_range(sig) for name in TELEMETRY_MESSAGES
+                        for sig in self.codec.layout(name) if not sig.integral}
 
     # -- lifecycle ---------------------------------------------------------
     def start(self) -> VirtualActuatorNode:
@@ -290,90 +300,148 @@ class VirtualActuatorNode:
         self, block: TelemetryBlock
     ) -> list[tuple[str, npt.NDArray[np.int64], npt.NDArray[np.uint8]]]:
         fast, slow, status = block.fast_time_us, block.slow_time_us, block.status_time_us
-        columns: list[tuple[str, npt.NDArray[np.int64], dict[str, Any]]] = [
-            ("TelemetryForce", fast, {"DriveTime": fast & U32, "Force": block.force_n}),
-            ("TelemetryPosition", fast, {
+        clip = self._clip
+        parts: list[tuple[str, npt.NDArray[np.int64], dict[str, Any]]] = []
+        if fast.size:
+            parts.append(("TelemetryForce", fast, {
+                "DriveTime": fast & U32, "Force": clip("TelemetryForce", "Force", block.force_n)}))
+            parts.append(("TelemetryPosition", fast, {
                 "DriveTimeLow": fast & LOW20,
                 "Position1": self._wrap_angle(block.position1_deg),
-                "Position2": self._wrap_angle(block.position2_deg)}),
-            ("TelemetrySpeed", slow, {"DriveTimeLow": slow & LOW20, "Speed1": block.speed1_rpm,
-                                      "Speed2": block.speed2_rpm}),
-            ("TelemetryCurrent", slow, {"DriveTimeLow": slow & LOW20,
-                                        "Current1": block.current1_a,
-                                        "Current2": block.current2_a}),
-            ("DriveStatus", status, {
+                "Position2": self._wrap_angle(block.position2_deg)}))
+        if slow.size:
+            low = slow & LOW20
+            parts.append(("TelemetrySpeed", slow, {
+                "DriveTimeLow": low, "Speed1": clip("TelemetrySpeed", "Speed1", block.speed1_rpm),
+                "Speed2": clip("TelemetrySpeed", "Speed2", block.speed2_rpm)}))
+            parts.append(("TelemetryCurrent", slow, {
+                "DriveTimeLow": low,
+                "Current1": clip("TelemetryCurrent", "Current1", block.current1_a),
+                "Current2": clip("TelemetryCurrent", "Current2", block.current2_a)}))
+        if status.size:
+            parts.append(("DriveStatus", status, {
                 "State": block.state, "Strategy": int(self.model.strategy) & 1,
                 "FaultBits": block.fault_bits & 0xFF, "LastSequence": self._last_sequence,
-                "DriveTime": status & U32}),
-        ]
-        parts = []
-        for name, times, cols in columns:
-            if times.size == 0:
-                continue
-            cols = {k: self._saturate(name, k, v) for k, v in cols.items()}
-            rows = self.codec.encode_rows(name, cols, self._take_counters(name, times.size))
-            parts.append((name, times, rows))
-        return parts
+                "DriveTime": status & U32}))
+        return [(name, times, self.codec.encode_rows(name, cols,
+                                                     self._take_counters(name, times.size)))
+                for name, times, cols in parts]
 
     def _send_parts(
         self, parts: list[tuple[str, npt.NDArray[np.int64], npt.NDArray[np.uint8]]]
     ) -> None:
+        """Send the parts' frames in drive-time order (then in part order at equal times)."""
         if not parts:
             return
         times = np.concatenate([t for _, t, _ in parts])
         which = np.concatenate([np.full(t.size, i) for i, (_, t, _) in enumerate(parts)])
         order = np.lexsort((which, times))  # drive time, then message order above
-        # plain Python objects per frame, built with a few numpy calls (the loop below is
-        # the node's per-frame cost): each part's frames as bytes, in part order
-        frames: list[tuple[str, int, bool, bytes]] = []
-        for name, _times, rows in parts:
+        # each part's frames as bytearrays (what can.Message keeps), in part order
+        datas: list[bytearray] = []
+        for _name, _times, rows in parts:
             length = rows.shape[1]
-            blob = np.ascontiguousarray(rows).tobytes()
-            frame_id = self.codec.frame_id(name)
-            telemetry = name in TELEMETRY_MESSAGES
-            frames += [(name, frame_id, telemetry, blob[k:k + length])
-                       for k in range(0, len(blob), length)]
+            blob = bytearray(np.ascontiguousarray(rows).tobytes())
+            datas += [blob[k:k + length] for k in range(0, len(blob), length)]
+        order_list = order.tolist()
+        which_sorted = which[order]
+        telemetry_mask = np.array([name in TELEMETRY_MESSAGES for name, _, _ in parts])
+        is_telemetry = telemetry_mask[which_sorted]
+        frames = [(which_k, datas[k]) for which_k, k in zip(which_sorted.tolist(), order_list,
+                                                           strict=True)]
+        if self._defects_apply(times[order], is_telemetry):
+            frames = self._apply_link_defects(frames, times[order].tolist(),
+                                              is_telemetry.tolist())
+        else:
+            self._telemetry_index += int(np.count_nonzero(is_telemetry))
+        self._send_frames(frames, [name for name, _, _ in parts])
+
+    def _defects_apply(self, times: npt.NDArray[np.int64],
+                       is_telemetry: npt.NDArray[np.bool_]) -> bool:
+        """Could a link defect touch any of these frames? (Else they are sent as they are.)"""
+        if not times.size:
+            return False
+        last = int(times[-1])
+        if self._silent_from is not None and last >= self._silent_from:
+            return True
+        if not is_telemetry.any():
+            return False
+        if self.link_defects.corrupt_every_n > 0:
+            return True
+        dropout = self._dropout
+        return dropout is not None and int(times[0]) < dropout[1] and last >= dropout[0]
+
+    def _apply_link_defects(self, frames: list[tuple[int, bytearray]], times: list[int],
+                            is_telemetry: list[bool]) -> list[tuple[int, bytearray]]:
+        """Dropout, corruption and silence, frame by frame (only when one may apply)."""
         every = self.link_defects.corrupt_every_n
         dropout = self._dropout
         silent = self._silent_from
-        send = self.bus.send
-        message = can.Message
-        sent: dict[str, int] = {}
-        try:
-            for k, t in zip(order.tolist(), times[order].tolist(), strict=True):
-                name, frame_id, telemetry, data = frames[k]
-                if telemetry:
-                    self._telemetry_index += 1
-                    if dropout is not None and dropout[0] <= t < dropout[1]:
-                        self.frames_dropped += 1
-                        continue
-                    if every > 0 and self._telemetry_index % every == 0:
-                        data = bytes([data[0] ^ 0xFF]) + data[1:]
-                        self.frames_corrupted += 1
-                if silent is not None and t >= silent:
+        kept: list[tuple[int, bytearray]] = []
+        for (which, data), t, telemetry in zip(frames, times, is_telemetry, strict=True):
+            if telemetry:
+                self._telemetry_index += 1
+                if dropout is not None and dropout[0] <= t < dropout[1]:
+                    self.frames_dropped += 1
                     continue
-                try:  # _send_frame, inlined: this loop is the node's per-frame cost
-                    send(message(arbitration_id=frame_id, data=data, is_extended_id=False,
-                                 is_rx=False))
+                if every > 0 and self._telemetry_index % every == 0:
+                    data = bytearray(data)
+                    data[0] ^= 0xFF
+                    self.frames_corrupted += 1
+            if silent is not None and t >= silent:
+                continue
+            kept.append((which, data))
+        return kept
+
+    def _send_frames(self, frames: list[tuple[int, bytearray]], names: list[str]) -> None:
+        """Send ``frames`` (index into ``names``, data), in order; count what was sent."""
+        ids = [self._frame_ids[name] for name in names]
+        message = can.Message
+        # positional: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
+        # is_error_frame, channel, dlc, data, is_fd, is_rx) -- the cheapest way to build one
+        msgs = [message(0.0, ids[which], False, False, False, None, len(data), data, False, False)
+                for which, data in frames]
+        counts = [0] * len(names)
+        send_batch = getattr(self.bus, "send_batch", None)  # the in-process bus has one
+        if send_batch is not None:
+            try:
+                send_batch(msgs)
+            except can.CanError:
+                pass  # sent one by one below: each failure counted and logged as before
+            else:
+                for which, _ in frames:
+                    counts[which] += 1
+                self._count_sent(names, counts)
+                return
+        send = self.bus.send
+        try:
+            for msg, (which, _) in zip(msgs, frames, strict=True):
+                try:
+                    send(msg)
                 except can.CanError as exc:
                     self.send_errors += 1
-                    log.warning("cannot send %s: %s", name, exc)
+                    log.warning("cannot send %s: %s", names[which], exc)
                     continue
-                sent[name] = sent.get(name, 0) + 1
+                counts[which] += 1
         finally:
-            totals = self.frames_sent
-            for name, count in sent.items():
+            self._count_sent(names, counts)
+
+    def _count_sent(self, names: list[str], counts: list[int]) -> None:
+        totals = self.frames_sent
+        for name, count in zip(names, counts, strict=True):
+            if count:
                 totals[name] = totals.get(name, 0) + count
 
     # -- helpers -----------------------------------------------------------
     def _send_scalar(self, name: str, signals: Mapping[str, float]) -> None:
-        data = self.codec.encode(name, signals, int(self._take_counters(name, 1)[0]))
+        counter = self._counters.get(name, 0)
+        self._counters[name] = (counter + 1) % 16
+        data = self.codec.encode(name, signals, counter)
         self._send(name, data, self.model.time_us)
 
     def _send(self, name: str, data: bytes, drive_time_us: int) -> None:
         if self._silent_from is not None and drive_time_us >= self._silent_from:
             return
-        self._send_frame(name, self.codec.frame_id(name), data)
+        self._send_frame(name, self._frame_ids[name], data)
 
     def _send_frame(self, name: str, frame_id: int, data: bytes) -> None:
         msg = can.Message(arbitration_id=frame_id, data=data, is_extended_id=False, is_rx=False)
@@ -391,15 +459,11 @@ class VirtualActuatorNode:
         self._counters[name] = (first + n) % 16
         return (first + np.arange(n, dtype=np.int64)) % 16
 
-    def _saturate(self, name: str, signal: str, values: Any) -> Any:
+    def _clip(self, name: str, signal: str, values: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Clip physical values to what the signal can carry (the drive saturates)."""
-        for sig in self.codec.layout(name):
-            if sig.name == signal and not sig.integral:
-                lo = (-(1 << (sig.length - 1)) if sig.signed else 0) * sig.scale + sig.offset
-                hi = (((1 << (sig.length - 1)) - 1) if sig.signed else (1 << sig.length) - 1)
-                return np.clip(np.asarray(values, dtype=float), lo,
-                               hi * sig.scale + sig.offset)
-        return values
+        lo, hi = self._limits[(name, signal)]
+        clipped: npt.NDArray[np.float64] = np.clip(np.asarray(values, dtype=float), lo, hi)
+        return clipped
 
     def _wrap_angle(self, degrees: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
         """Wrap to the encoder's 16-bit field after rounding (359.999 deg reads as 0)."""

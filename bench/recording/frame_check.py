@@ -1,14 +1,16 @@
 """E2E classification of recorded frames, per direction (rx = from the drive).
 
 The same rules as :class:`drivers.codec.Receiver` (ID, length, CRC, then the
-rolling counter per stream, via :class:`drivers.e2e.CounterTracker`), in two
-forms: one frame at a time for the recorder, and over numpy arrays for the
-reader. Error frames and remote frames carry no E2E-protected data and are
+rolling counter per stream, via :class:`drivers.e2e.CounterTracker`), in three
+forms: one frame at a time, a batch in arrival order with numpy keeping the
+counter state between batches (the recorder's sink), and a whole recording at
+once (the reader). Error frames and remote frames carry no E2E-protected data and are
 left out of the counts. Counter streams are kept per (direction, ID).
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -16,6 +18,9 @@ import numpy.typing as npt
 
 from drivers.codec import Codec
 from drivers.e2e import (
+    COUNTER_MODULO,
+    CRC8_XOR_OUT,
+    MAX_DELTA,
     ROW_CHECKS,
     CounterTracker,
     FrameCheck,
@@ -37,6 +42,13 @@ _EXT_KEY = 1 << 32  # offsets extended IDs in the per-ID keys
 USABLE_CODES = (CHECK_CODE[FrameCheck.OK], CHECK_CODE[FrameCheck.LOST_BEFORE])
 SKIPPED = -1  # code of frames that are not classified (error and remote frames)
 _ROW_TO_CHECK = np.array([CHECK_CODE[c] for c in ROW_CHECKS], dtype=np.int8)
+_OK_CODE = CHECK_CODE[FrameCheck.OK]
+_LOST_CODE = CHECK_CODE[FrameCheck.LOST_BEFORE]
+# the CRC-8 lookup table, read off drivers.e2e.crc8 itself: with s0 the state after the
+# data ID of frame 0, crc8(0, [b]) = T[s0 ^ b] ^ XOR_OUT
+_S0 = crc8(0, b"") ^ CRC8_XOR_OUT
+_CRC_TABLE = np.array([crc8(0, bytes([x ^ _S0])) ^ CRC8_XOR_OUT for x in range(256)],
+                      dtype=np.uint8)
 
 
 def id_label(frame_id: int, is_extended: bool) -> str:
@@ -72,7 +84,7 @@ def stats_metadata(stats: dict[str, FrameStats]) -> dict[str, str]:
 
 
 class FrameClassifier:
-    """Classifies frames one at a time (recorder side) and keeps the stats."""
+    """Classifies frames (one at a time, or a batch in arrival order) and keeps the stats."""
 
     def __init__(self, codec: Codec) -> None:
         self._length: dict[int, int] = {}
@@ -82,7 +94,17 @@ class FrameClassifier:
             self._length[int(msg.frame_id)] = int(msg.length)
             self._name[int(msg.frame_id)] = name
         self._trackers: dict[tuple[bool, int], CounterTracker] = {}
-        self.stats = new_stats()
+        self._stats = new_stats()
+        known = sorted(self._length)  # for the numpy path: sorted IDs and their constants
+        self._ids = np.array(known or [-1], dtype=np.int64)
+        self._sorted_names = [self._name[i] for i in known]
+        # counts of the numpy path not yet in _stats: (message, direction, outcome), lost
+        self._tally = np.zeros(len(self._sorted_names) * 2 * len(CHECKS), dtype=np.int64)
+        self._lost_tally = np.zeros(len(self._sorted_names) * 2, dtype=np.int64)
+        self._pending = False
+        self._lengths = np.array([self._length[i] for i in known] or [-1], dtype=np.int64)
+        self._crc_init = np.array([crc8(i, b"") ^ CRC8_XOR_OUT for i in known] or [0],
+                                  dtype=np.uint8)
 
     def classify(self, is_rx: bool, frame_id: int, is_extended: bool,
                  data: bytes) -> tuple[FrameCheck, int]:
@@ -105,56 +127,142 @@ class FrameClassifier:
         count(stats, name, check, lost)
         return check, lost
 
-    def classify_batch(self, is_rx: list[bool], frame_ids: list[int], is_extended: list[bool],
-                       datas: list[bytes], skip: list[bool]
-                       ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64],
-                                  dict[int, tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]]]:
-        """:meth:`classify` for many frames in arrival order, at once (the recorder's path).
+    def classify_frames(self, frame_id: npt.NDArray[Any], extended: npt.NDArray[np.bool_],
+                        rx: npt.NDArray[np.bool_], skip: npt.NDArray[np.bool_],
+                        length: npt.NDArray[Any], first_bytes: npt.NDArray[np.uint8],
+                        payload: npt.NDArray[np.uint8],
+                        long_payloads: Mapping[int, bytes]
+                        ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
+        """:meth:`classify` of many frames in arrival order, with numpy (the sink's path).
 
-        Outcomes, counter state and stats are identical to classifying them one by one.
-        Returns per frame the code (index into :data:`CHECKS`, :data:`SKIPPED` where
-        ``skip``) and the lost count, and per DBC frame ID the indices and ``(n, dlc)``
-        rows of its standard frames of the right length, in arrival order (for decoding
-        the usable ones).
+        ``payload`` is ``(n, 8)`` zero padded; a frame longer than 8 bytes has its data in
+        ``long_payloads`` (by index) and ``first_bytes`` holds bytes 0 and 1 of every
+        frame. Outcomes, counter state and stats are identical to classifying the frames
+        one by one. Returns per frame the code (index into :data:`CHECKS`,
+        :data:`SKIPPED` where ``skip``) and the lost count.
         """
-        n = len(frame_ids)
-        ids = np.array(frame_ids, dtype=np.int64)
-        ext = np.array(is_extended, dtype=bool)
-        rx = np.array(is_rx, dtype=bool)
-        skipped = np.array(skip, dtype=bool)
-        lengths = np.fromiter((len(d) for d in datas), dtype=np.int64, count=n)
+        n = int(frame_id.shape[0])
+        ids = frame_id.astype(np.int64)
         codes = np.full(n, CHECK_CODE[FrameCheck.UNKNOWN_ID], dtype=np.int8)
-        codes[skipped] = SKIPPED
+        codes[skip] = SKIPPED
         lost = np.zeros(n, dtype=np.int64)
-        rows_by_id: dict[int, tuple[npt.NDArray[np.intp], npt.NDArray[np.uint8]]] = {}
-        candidates = ~ext & ~skipped
-        for fid in np.unique(ids[candidates]).tolist():
-            length = self._length.get(fid)
-            if length is None:
-                continue
-            sel = candidates & (ids == fid)
-            codes[sel & (lengths != length)] = CHECK_CODE[FrameCheck.WRONG_LENGTH]
-            idx = np.flatnonzero(sel & (lengths == length))
-            if idx.size == 0:
-                continue
-            rows = np.frombuffer(b"".join([datas[i] for i in idx.tolist()]),
-                                 dtype=np.uint8).reshape(-1, length)
-            rows_by_id[fid] = (idx, rows)
-            good = rows[:, 0] == crc8_rows(fid, rows)
+        if n == 0:
+            return codes, lost
+        pos = np.minimum(np.searchsorted(self._ids, ids), self._ids.shape[0] - 1)
+        named = (self._ids[pos] == ids) & ~extended  # counted under the message's name
+        known = named & ~skip
+        right = known & (length == self._lengths[pos])
+        codes[known & ~right] = CHECK_CODE[FrameCheck.WRONG_LENGTH]
+        idx = right.nonzero()[0]
+        if idx.size:
+            good = self._crc_ok(idx, pos[idx], length[idx], first_bytes[idx, 0], payload,
+                                ids, long_payloads)
             codes[idx[~good]] = CHECK_CODE[FrameCheck.BAD_CRC]
-            for rx_flag in (True, False):
-                stream = good & (rx[idx] == rx_flag)
-                if not stream.any():
-                    continue
-                key = (rx_flag, fid)
-                tracker = self._trackers.get(key)
-                if tracker is None:
-                    tracker = self._trackers[key] = CounterTracker()
-                row_codes, row_lost = check_counter_rows(tracker, rows[stream, 1] & 0x0F)
-                codes[idx[stream]] = _ROW_TO_CHECK[row_codes]
-                lost[idx[stream]] = row_lost
-        self._count_batch(ids, ext, rx, codes, lost)
-        return codes, lost, rows_by_id
+            self._check_counters(idx[good], rx, ids, first_bytes, codes, lost)
+        self._count_named(pos[known], rx[known], codes[known], lost[known])
+        others = ~named & ~skip
+        if others.any():  # IDs outside the DBC and extended frames: rare
+            sel = others.nonzero()[0]
+            self._count_batch(ids[sel], extended[sel], rx[sel], codes[sel], lost[sel])
+        return codes, lost
+
+    def _count_named(self, pos: npt.NDArray[np.intp], rx: npt.NDArray[np.bool_],
+                     codes: npt.NDArray[np.int8], lost: npt.NDArray[np.int64]) -> None:
+        """Count classified frames of DBC messages (``pos`` into the sorted IDs): one
+        ``bincount`` over (message, direction, outcome) into a pending tally that
+        :attr:`stats` folds into the :class:`FrameStats` when read."""
+        if pos.size == 0:
+            return
+        stream = pos * 2 + rx
+        self._tally += np.bincount(stream * len(CHECKS) + codes, minlength=self._tally.size)
+        if lost.any():
+            self._lost_tally += np.bincount(stream, weights=lost,
+                                            minlength=self._lost_tally.size).astype(np.int64)
+        self._pending = True
+
+    @property
+    def stats(self) -> dict[str, FrameStats]:
+        """The counts per direction ("rx" from the drive, "tx" from the bench)."""
+        if self._pending:
+            self._pending = False
+            width = 2 * len(CHECKS)
+            tally, self._tally = self._tally, np.zeros_like(self._tally)
+            lost, self._lost_tally = self._lost_tally, np.zeros_like(self._lost_tally)
+            for key in tally.nonzero()[0].tolist():
+                message, rest = divmod(key, width)
+                direction, code = divmod(rest, len(CHECKS))
+                count(self._stats["rx" if direction else "tx"], self._sorted_names[message],
+                      CHECKS[code], 0, int(tally[key]))
+            for key in lost.nonzero()[0].tolist():
+                message, direction = divmod(key, 2)
+                count_lost(self._stats["rx" if direction else "tx"],
+                           self._sorted_names[message], int(lost[key]))
+        return self._stats
+
+    def _crc_ok(self, idx: npt.NDArray[np.intp], pos: npt.NDArray[np.intp],
+                length: npt.NDArray[Any], crc_byte: npt.NDArray[np.uint8],
+                payload: npt.NDArray[np.uint8], ids: npt.NDArray[np.int64],
+                long_payloads: Mapping[int, bytes]) -> npt.NDArray[np.bool_]:
+        """CRC check of frames ``idx`` (known IDs, right length): bytes 1..length-1 from
+        the state after each frame's data ID (one table lookup per column)."""
+        crc = self._crc_init[pos]
+        rows = payload[idx]
+        for col in range(1, rows.shape[1]):
+            crc = np.where(col < length, _CRC_TABLE[crc ^ rows[:, col]], crc)
+        good = (crc ^ np.uint8(CRC8_XOR_OUT)) == crc_byte
+        if long_payloads:  # CAN FD lengths: the scalar CRC from the kept payload
+            for k in (length > rows.shape[1]).nonzero()[0].tolist():
+                data = long_payloads[int(idx[k])]
+                good[k] = data[0] == crc8(int(ids[idx[k]]), data[1:])
+        return good
+
+    def _check_counters(self, good: npt.NDArray[np.intp], rx: npt.NDArray[np.bool_],
+                        ids: npt.NDArray[np.int64], first_bytes: npt.NDArray[np.uint8],
+                        codes: npt.NDArray[np.int8], lost: npt.NDArray[np.int64]) -> None:
+        """Counter outcomes of the CRC-good frames ``good``, per (direction, ID) stream.
+
+        A stream whose every counter step (from the tracker's last accepted counter)
+        is 1..MAX_DELTA is accepted in one numpy step; any other stream goes through
+        :func:`drivers.e2e.check_counter_rows`, which is exact.
+        """
+        if good.size == 0:
+            return
+        keys = ids[good] + rx[good].astype(np.int64) * _EXT_KEY
+        order = np.argsort(keys, kind="stable")
+        members = good[order]
+        sorted_keys = keys[order]
+        counters = (first_bytes[members, 1] & 0x0F).astype(np.int64)
+        heads = np.concatenate([[True], sorted_keys[1:] != sorted_keys[:-1]]).nonzero()[0]
+        tails = np.append(heads[1:], members.shape[0])
+        previous = np.empty_like(counters)
+        previous[1:] = counters[:-1]
+        trackers: list[CounterTracker] = []
+        for head, key in zip(heads.tolist(), sorted_keys[heads].tolist(), strict=True):
+            tracker_key = (key >= _EXT_KEY, key % _EXT_KEY)
+            tracker = self._trackers.get(tracker_key)
+            if tracker is None:
+                tracker = self._trackers[tracker_key] = CounterTracker()
+            trackers.append(tracker)
+            if tracker.last is None:  # a new stream: its first frame is accepted
+                previous[head] = counters[head] - 1
+            else:
+                previous[head] = tracker.last
+        delta = (counters - previous) % COUNTER_MODULO
+        in_step = (delta >= 1) & (delta <= MAX_DELTA)
+        broken = np.add.reduceat(~in_step, heads)
+        row_codes = np.where(delta > 1, _LOST_CODE, _OK_CODE).astype(np.int8)
+        row_lost = delta - 1
+        for tracker, head, tail, bad in zip(trackers, heads.tolist(), tails.tolist(),
+                                            broken.tolist(), strict=True):
+            if bad:  # a repeat, a step back or a resync: the exact sequential rules
+                part_codes, part_lost = check_counter_rows(tracker, counters[head:tail])
+                row_codes[head:tail] = _ROW_TO_CHECK[part_codes]
+                row_lost[head:tail] = part_lost
+            else:
+                tracker.last = int(counters[tail - 1])
+                tracker.candidate = None
+        codes[members] = row_codes
+        lost[members] = row_lost
 
     def _count_batch(self, ids: npt.NDArray[np.int64], ext: npt.NDArray[np.bool_],
                      rx: npt.NDArray[np.bool_], codes: npt.NDArray[np.int8],
@@ -232,7 +340,7 @@ def classify_rows(
         if not sel.any():
             continue
         codes[sel & (lengths != length)] = CHECK_CODE[FrameCheck.WRONG_LENGTH]
-        idx = np.flatnonzero(sel & (lengths == length))
+        idx = (sel & (lengths == length)).nonzero()[0]
         if idx.size == 0:
             continue
         sub = rows[idx, :length]

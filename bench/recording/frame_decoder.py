@@ -1,4 +1,4 @@
-"""Fast scalar decoding of one frame into its JSON line (the recorder's hot path).
+"""Fast scalar decoding of one frame into its JSON line (the reference for the recorder).
 
 cantools decodes a frame in ~15 us; the recorder has ~25 us per frame in all,
 so each DBC message gets a precomputed decoder: the bit fields from
@@ -18,8 +18,9 @@ from typing import Any
 from bench.recording.schemas import DRIVE_TIME_LOW_SIGNAL, DRIVE_TIME_SIGNAL
 from drivers.codec import E2E_SIGNALS, Codec
 
-_SEPARATOR = "\x00"
-_SEPARATOR_BYTES = _SEPARATOR.encode()
+SEPARATOR = "\x00"  # between records formatted together (never inside one)
+SEPARATOR_BYTES = SEPARATOR.encode()
+CHECK_TAIL = '"e2e":"%s","lost_before":%s}'  # the end of every decoded record
 TIME_NONE = 0
 TIME_FULL = 1
 TIME_LOW = 2
@@ -67,22 +68,6 @@ class MessageDecoder:
                 raw -= f.modulus
             append(raw if f.integral else raw * f.scale + f.offset)
         return out
-
-    def jsons(self, columns: list[list[int | float]], drive_times: list[int | None],
-              checks: list[str], lost: list[int]) -> list[bytes]:
-        """:meth:`to_json` of many frames at once: ``columns`` in field order, as lists.
-
-        Only for messages with a template (not multiplexed). One ``%`` over all frames,
-        split again on a separator that JSON numbers and these names never contain.
-        """
-        assert self.template is not None
-        count = len(checks)
-        if count == 0:
-            return []
-        times = ["null" if t is None else str(t) for t in drive_times]
-        flat = [value for row in zip(times, *columns, checks, lost, strict=True) for value in row]
-        text = _SEPARATOR.join([self.template] * count) % tuple(flat)
-        return text.encode().split(_SEPARATOR_BYTES)
 
     def to_json(self, word: int, drive_time_us: int | None, check: str, lost: int) -> bytes:
         values = self.values(word)
@@ -137,8 +122,7 @@ def build_decoders(codec: Codec) -> dict[int, MessageDecoder]:
         if not multiplexed:
             parts = ['{"drive_time_us":%s']
             parts += [f'"{f.name}":' + ("%d" if f.integral else "%r") for f in fields]
-            parts += ['"e2e":"%s"', '"lost_before":%d}']
-            template = ",".join(parts)
+            template = ",".join(parts) + "," + CHECK_TAIL % ("%s", "%d")
         out[int(message.frame_id)] = MessageDecoder(
             name=name, frame_id=int(message.frame_id), length=int(message.length),
             fields=tuple(fields), template=template, mux_field=mux_field,
@@ -146,4 +130,3 @@ def build_decoders(codec: Codec) -> dict[int, MessageDecoder]:
             time_bits=time_bits,
         )
     return out
-

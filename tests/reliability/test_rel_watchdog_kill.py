@@ -1,4 +1,4 @@
-"""SIGKILL of the bench: the drive's watchdog ramps the force to zero; the log recovers.
+"""SIGKILL of the bench: the drive's watchdog ramps the force to zero; the log survives.
 
 Three processes over 127.0.0.1:
 
@@ -13,6 +13,11 @@ observer's frames carry the server's wall-clock timestamps; the offset between t
 drive time of the force samples and their timestamps maps the last heartbeat onto
 drive time. The ideal drive model is used so "zero" is exact (|F| < 1 N): the timing
 is the firmware supervisor's (watchdog 250 ms, then the force ramp), not the physics.
+
+The bench's recording is written by its recorder worker process, which outlives the
+SIGKILL and finishes the file with everything it was handed (at most ~50 ms before
+the kill are lost); a copy cut inside a chunk (a power cut: both processes gone) is
+read up to its last complete chunk and rewritten by ``bench recover``.
 """
 
 from __future__ import annotations
@@ -123,17 +128,38 @@ def test_sigkill_of_the_bench_trips_the_watchdog_and_the_log_recovers(tmp_path: 
     assert status[-1][1]["State"] == DriveState.FAULT
     assert int(status[-1][1]["FaultBits"]) & FaultBit.WATCHDOG
 
-    # -- the bench side: the partial recording, then bench recover ---------------------
-    broken = only(sorted(tmp_path.glob("*.mcap")))
+    # -- the bench side: its recorder worker finishes the file; a cut copy recovers ---
+    # bench run records through a worker process (bench/recording/sink_process.py) in a
+    # session of its own: SIGKILL of the bench leaves it running until it has written what
+    # it was handed, with the summary
+    recording = only(sorted(tmp_path.glob("*.mcap")))
+    deadline = time.monotonic() + 20.0
+    while True:
+        with Recording.open(recording) as rec:
+            complete = not rec.truncated
+        if complete or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    with Recording.open(recording) as rec:
+        assert not rec.truncated and rec.warnings == [], rec.warnings
+        kept = rec.signals("TelemetryForce").drive_time_us
+        assert rec.events("procedure_start")
+    kill_drive_s = float(drive_s[np.searchsorted(wall, beats[-1])])
+    assert kept.size > 500
+    assert np.all(np.diff(kept) == 1000), "no hole in the force telemetry"
+    # lost: only what the bench had not handed over yet (its writer thread does every 50 ms)
+    assert kill_drive_s - kept[-1] / 1e6 <= 0.3, (kill_drive_s, kept[-1])
+    # a power cut instead (the worker gone too): the file ends inside a chunk, and
+    # bench recover keeps every complete chunk
+    whole = recording.read_bytes()
+    broken = tmp_path / "cut.mcap"
+    broken.write_bytes(whole[: len(whole) * 2 // 3])
     with Recording.open(broken) as rec:
         assert rec.truncated
         assert any("truncat" in w or "complete chunk" in w for w in rec.warnings), rec.warnings
         partial = rec.signals("TelemetryForce").drive_time_us
-    kill_drive_s = float(drive_s[np.searchsorted(wall, beats[-1])])
-    assert partial.size > 500
-    assert np.all(np.diff(partial) == 1000), "complete up to its last chunk"
-    # chunks close at least every second (+ the writer's poll): at most ~1.1 s lost
-    assert kill_drive_s - partial[-1] / 1e6 <= 1.2
+    assert 0 < partial.size < kept.size
+    assert np.array_equal(partial, kept[:partial.size]), "complete up to its last chunk"
     fixed = tmp_path / "fixed.mcap"
     result = CliRunner().invoke(cli, ["recover", str(broken), "-o", str(fixed)])
     assert result.exit_code == ExitCode.PASS, result.output

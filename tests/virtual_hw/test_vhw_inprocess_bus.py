@@ -191,3 +191,38 @@ def test_embedded_actuator_gives_the_same_lockstep_telemetry_on_both_interfaces(
 def test_embedded_refuses_an_unknown_interface() -> None:
     with pytest.raises(VirtualHwError, match="expected an embedded interface"):
         start_embedded(build_ideal_drive, interface="socketcan")
+
+
+def test_send_batch_hands_over_in_order_after_earlier_frames(channel: str) -> None:
+    with can.Bus(interface="inprocess", channel=channel, share_sent=True,
+                 receive_own_messages=True) as sender, \
+            can.Bus(interface="inprocess", channel=channel) as receiver:
+        sender.send(frame(0))
+        batch = [frame(n) for n in range(1, 6)]
+        before = time.time()
+        sender.send_batch(batch)
+        got = [receiver.recv(0.5) for _ in range(6)]
+        assert [m.data[0] for m in got if m is not None] == [0, 1, 2, 3, 4, 5]
+        assert all(a is b for a, b in zip(got[1:], batch, strict=True))  # handed over
+        assert all(m.is_rx and m.channel == channel and m.timestamp >= before for m in batch)
+        own = [sender.recv(0.5) for _ in range(6)]
+        assert [m.data[0] for m in own if m is not None] == [0, 1, 2, 3, 4, 5]
+        assert all(m is not None and not m.is_rx for m in own)
+        assert receiver.recv(0) is None and sender.recv(0) is None
+
+
+def test_send_batch_without_share_sent_copies_like_send(buses: list[can.BusABC]) -> None:
+    sender, a, _ = buses
+    batch = [frame(n) for n in range(3)]
+    sender.send_batch(batch)  # type: ignore[attr-defined]
+    got = [a.recv(0.5) for _ in range(3)]
+    assert [m.data[0] for m in got if m is not None] == [0, 1, 2]
+    assert all(g is not b for g, b in zip(got, batch, strict=True))
+    assert not any(b.is_rx for b in batch)
+
+
+def test_send_batch_on_a_closed_bus_raises(channel: str) -> None:
+    bus = can.Bus(interface="inprocess", channel=channel, share_sent=True)
+    bus.shutdown()
+    with pytest.raises(can.CanOperationError):
+        bus.send_batch([frame(1)])  # type: ignore[attr-defined]

@@ -279,3 +279,49 @@ def test_embedded_stop_is_idempotent() -> None:
     actuator.stop()
     actuator.stop()
     assert not actuator.node.running
+
+
+def _node_stream(interface: str, defects: LinkDefects) -> tuple[list[tuple[int, bytes]],
+                                                               dict[str, int], int, int]:
+    """Every frame the node sends for a fixed command sequence, on one interface."""
+    import uuid
+
+    from virtual_hw.node import VirtualActuatorNode
+
+    channel = f"node-stream-{uuid.uuid4().hex[:8]}"
+    extra = {"share_sent": True} if interface == "inprocess" else {}
+    node_bus = can.Bus(interface=interface, channel=channel, **extra)
+    sink = can.Bus(interface=interface, channel=channel)
+    try:
+        node = VirtualActuatorNode(node_bus, build_ideal_drive(), link_defects=defects)
+        tx = Transmitter(CODEC)
+        node._handle(tx.message("Control", {"Request": 1, "Strategy": 1, "Sequence": 1}))
+        node._handle(tx.message("ForceCommand", {"Amplitude": 700, "Frequency": 21.5,
+                                                 "Sequence": 2}))
+        for k in range(1, 16):
+            node._handle(tx.message("TimeGrant", {"GrantUntil": k * 70_000}))
+        frames = []
+        while (msg := sink.recv(0)) is not None:
+            frames.append((msg.arbitration_id, bytes(msg.data)))
+        return frames, dict(node.frames_sent), node.frames_dropped, node.frames_corrupted
+    finally:
+        node_bus.shutdown()
+        sink.shutdown()
+
+
+@pytest.mark.parametrize("defects", [
+    LinkDefects(),
+    LinkDefects(corrupt_every_n=13, dropout_start_s=0.3, dropout_duration_s=0.2),
+    LinkDefects(stop_answering_at_s=0.61),
+], ids=["none", "corrupt+dropout", "stop-answering"])
+def test_batched_and_frame_by_frame_sending_give_the_same_frames(defects: LinkDefects) -> None:
+    batched = _node_stream("inprocess", defects)  # InProcessBus.send_batch
+    single = _node_stream("virtual", defects)  # bus.send per frame
+    assert batched == single
+    frames, sent, dropped, corrupted = batched
+    assert len(frames) == sum(sent.values()) > 1000
+    if defects.corrupt_every_n:
+        assert dropped > 0 and corrupted > 0
+        assert sum(not CODEC.check(i, d).usable for i, d in frames) == corrupted
+    if defects.stop_answering_at_s is not None:
+        assert len(frames) < len(_node_stream("virtual", LinkDefects())[0])

@@ -1,0 +1,253 @@
+"""The drive client's receive side: frames in, what the client knows about the drive out.
+
+:class:`ReceiveSide` is fed by the client's ``can.Notifier`` (through
+:class:`ReceiveListener`) and keeps, under one condition variable shared with the
+client: the drive time, the latest DriveStatus, acknowledgements, identity pages,
+bus errors and the telemetry ring buffers. Every frame goes first to the
+listeners added to the client (the recorder is one; a listener with a method
+``on_messages_received(list)`` gets each received burst in one call, others frame by
+frame), then:
+
+* telemetry frames are queued raw in a :class:`drivers.telemetry_batch.TelemetryBatch`
+  and E2E-checked/decoded in batches (see TELEMETRY_BATCH_FRAMES below);
+* every other frame goes through the E2E :class:`drivers.codec.Receiver` at once and,
+  when usable, to its handler (DriveStatus, CommandStatus, Identity), which wakes the
+  waiting client.
+
+Per-frame cost: the listener drains what the bus already holds (``recv(0)``, up to
+``BURST_FRAMES``) after each frame the Notifier hands it and handles the burst in one
+pass under one lock acquisition, with one host time; a burst is processed in arrival
+order, exactly as frame by frame.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from collections.abc import Callable, Mapping
+
+import can
+
+from drivers.codec import Codec, Receiver
+from drivers.drive_records import Ack, DriveStatusValues, enum_or_int
+from drivers.drive_time import extend_u32
+from drivers.protocol import CommandKind, CommandResult, DriveState, Strategy
+from drivers.telemetry_batch import TelemetryBatch
+from drivers.telemetry_buffer import TelemetryStore
+
+log = logging.getLogger(__name__)
+
+WAIT_POLL_S = 0.05  # condition waits wake at least this often to check timeouts
+# Telemetry frames are checked and decoded in batches (drivers/telemetry_batch.py). A batch
+# is flushed at this many frames (about 0.2 s of telemetry: bounds the work per flush and
+# the frames a reader waits for), when its first frame is older than the clock's age below,
+# whenever telemetry, stats or drive time are read, and before a DriveStatus/CommandStatus
+# whose drive time it could change. realtime: 2 ms, so the drive time from telemetry lags
+# the bus by a few ms at most (below the host's own jitter); lockstep: drive time comes from
+# the end-of-grant DriveStatus, the age only bounds how stale a batch gets (about 0.1 s).
+TELEMETRY_BATCH_FRAMES = 512
+TELEMETRY_BATCH_AGE_S: dict[str, float] = {"realtime": 0.002, "lockstep": 0.1}
+# Frames taken from the bus in one pass (one lockstep grant of 100 ms is ~230 frames).
+# Bounded so a flooded bus still lets the notifier see its stop flag between passes.
+BURST_FRAMES = 256
+
+
+class ReceiveSide:
+    """What the client knows from received frames (see the module docstring).
+
+    State is guarded by :attr:`cond`; methods named ``*_locked`` expect it held.
+    """
+
+    def __init__(self, codec: Codec, clock: str, history_s: float) -> None:
+        self.codec = codec
+        self.receiver = Receiver(codec)
+        self.store = TelemetryStore(history_s)
+        self.batch = TelemetryBatch(codec, self.receiver, self.store)
+        self.cond = threading.Condition()
+        self.listener_lock = threading.RLock()
+        self.listeners: list[can.Listener] = []
+        self.error_frames = 0  # error frames reported by the interface (not data, not fatal)
+        self._batch_started = 0.0
+        self._batch_age_s = TELEMETRY_BATCH_AGE_S[clock]
+        # state below is guarded by self.cond
+        self.drive_time: int | None = None
+        self.status_time: int | None = None
+        self.grant_raw: int | None = None  # GrantUntil of the slice being waited for
+        self.grant_done = False
+        self.status: DriveStatusValues | None = None
+        self.last_valid_wall = time.monotonic()
+        self.acks: dict[int, Ack] = {}
+        self.identity_pages: dict[int, Mapping[str, float]] = {}
+        self.bus_error: Exception | None = None
+        self._handlers: dict[str, Callable[[Mapping[str, float]], None]] = {
+            "DriveStatus": self._on_status, "CommandStatus": self._on_command_status,
+            "Identity": self._on_identity,
+        }
+        self._streams = {stream_id: length for stream_id, length in self.batch.stream_lengths()}
+
+    # -- listeners -------------------------------------------------------------
+    def dispatch(self, msg: can.Message) -> None:
+        """Hand ``msg`` to every listener (a failing listener is logged, never fatal)."""
+        with self.listener_lock:
+            for listener in self.listeners:
+                try:
+                    listener.on_message_received(msg)
+                except Exception:  # a broken listener must not stop the bench
+                    log.exception("listener %r failed", listener)
+
+    # -- frames in ---------------------------------------------------------------
+    def on_messages(self, msgs: list[can.Message]) -> None:
+        """Handle received frames, in order (the notifier thread)."""
+        with self.listener_lock:
+            listeners = tuple(self.listeners)
+        for listener in listeners:
+            many = getattr(listener, "on_messages_received", None)  # optional: a burst at once
+            try:
+                if many is not None:
+                    many(msgs)
+                    continue
+                for msg in msgs:
+                    try:
+                        listener.on_message_received(msg)
+                    except Exception:  # a broken listener must not stop the bench
+                        log.exception("listener %r failed", listener)
+            except Exception:
+                log.exception("listener %r failed", listener)
+        now = time.monotonic()
+        streams = self._streams
+        add = self.batch.add
+        with self.cond:  # the receiver and the batch are also used by flushing readers
+            for msg in msgs:
+                if msg.is_error_frame or msg.is_remote_frame:
+                    if msg.is_error_frame:
+                        self.error_frames += 1  # counted, recorded by the listeners
+                    continue
+                frame_id = msg.arbitration_id
+                data = msg.data
+                if streams.get(frame_id) == len(data) and not msg.is_extended_id:
+                    if add(frame_id, bytes(data), self.drive_time, now) == 1:
+                        self._batch_started = now
+                    continue
+                self._on_frame_locked(msg)
+            pending = len(self.batch)
+            if pending and (pending >= TELEMETRY_BATCH_FRAMES
+                            or now - self._batch_started >= self._batch_age_s):
+                self.flush_telemetry_locked()
+
+    def _on_frame_locked(self, msg: can.Message) -> None:
+        try:
+            frame = self.receiver.receive(msg)
+        except Exception:
+            log.exception("cannot decode frame 0x%03X", msg.arbitration_id)
+            return
+        handler = self._handlers.get(frame.name)
+        if frame.signals is None or handler is None:
+            return
+        handler(frame.signals)
+        self.last_valid_wall = time.monotonic()
+        self.cond.notify_all()
+
+    def on_bus_error(self, exc: Exception) -> None:
+        with self.cond:
+            self.bus_error = exc
+            self.cond.notify_all()
+
+    # -- telemetry and drive time (self.cond held) -----------------------------
+    def flush_telemetry_locked(self) -> None:
+        """Check, decode and store the pending telemetry."""
+        if not len(self.batch):
+            return
+        try:
+            latest, arrival = self.batch.flush()
+        except Exception:
+            log.exception("cannot decode a batch of telemetry frames")
+            return
+        if latest is not None:
+            self._observe(latest)
+        if arrival is not None:  # valid telemetry arrived then (not now: at its arrival)
+            self.last_valid_wall = max(self.last_valid_wall, arrival)
+            self.cond.notify_all()
+
+    def settle_drive_time_locked(self) -> None:
+        """Flush pending telemetry if it could raise the drive time."""
+        if not self.batch.settled(self.drive_time):
+            self.flush_telemetry_locked()
+
+    def _full_u32(self, value: float) -> int:
+        """A u32 drive time on the full timeline."""
+        raw = int(value)
+        if not self.batch.settled(self.drive_time, raw):  # pending frames could move it
+            self.flush_telemetry_locked()
+        return raw if self.drive_time is None else extend_u32(raw, self.drive_time)
+
+    def _observe(self, time_us: int) -> None:
+        if self.drive_time is None or time_us > self.drive_time:
+            self.drive_time = time_us
+
+    # -- handlers (self.cond held) ---------------------------------------------
+    def _on_status(self, s: Mapping[str, float]) -> None:
+        t = self._full_u32(s["DriveTime"])
+        self.status = DriveStatusValues(
+            state=enum_or_int(DriveState, s["State"]),
+            strategy=enum_or_int(Strategy, s["Strategy"]),
+            fault_bits=int(s["FaultBits"]), last_sequence=int(s["LastSequence"]),
+            drive_time_us=t,
+        )
+        self.store.status.append(t, int(s["State"]), int(s["FaultBits"]))
+        self.status_time = t if self.status_time is None else max(self.status_time, t)
+        if int(s["DriveTime"]) == self.grant_raw:
+            self.grant_done = True
+        self._observe(t)
+        self.batch.mark(t)
+
+    def _on_command_status(self, s: Mapping[str, float]) -> None:
+        kind = enum_or_int(CommandKind, s["Kind"])
+        if kind == CommandKind.NONE:
+            return
+        sequence = int(s["Sequence"])
+        applied = int(s["AppliedTime"])
+        if not self.batch.settled(self.drive_time, applied):
+            self.flush_telemetry_locked()
+        reference = self.drive_time if self.drive_time is not None else 0
+        self.acks[sequence] = Ack(
+            sequence=sequence, kind=kind, result=enum_or_int(CommandResult, s["Result"]),
+            applied_time_us=extend_u32(applied, reference),
+        )
+
+    def _on_identity(self, s: Mapping[str, float]) -> None:
+        self.identity_pages[int(s["Page"])] = dict(s)
+
+
+class ReceiveListener(can.Listener):
+    """Adapter from the python-can Notifier to a :class:`ReceiveSide`.
+
+    After each frame the Notifier hands over, it takes what the bus already holds
+    (``recv(0)``, at most :data:`BURST_FRAMES`) and handles all of it in one pass. It is
+    the bus's only reader (the Notifier's thread), so nothing is taken out of order.
+    """
+
+    def __init__(self, side: ReceiveSide, bus: can.BusABC,
+                 on_error: Callable[[Exception], None]) -> None:
+        self._side = side
+        self._bus = bus
+        self._on_error = on_error
+
+    def on_message_received(self, msg: can.Message) -> None:
+        burst = [msg]
+        recv = self._bus.recv
+        try:
+            while len(burst) < BURST_FRAMES:
+                more = recv(0)
+                if more is None:
+                    break
+                burst.append(more)
+        finally:  # a failing bus: what was taken is still handled, then the Notifier's on_error
+            self._side.on_messages(burst)
+
+    def on_error(self, exc: Exception) -> None:
+        self._on_error(exc)
+
+
+__all__ = ["BURST_FRAMES", "TELEMETRY_BATCH_AGE_S", "TELEMETRY_BATCH_FRAMES", "WAIT_POLL_S",
+           "ReceiveListener", "ReceiveSide"]

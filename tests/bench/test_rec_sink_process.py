@@ -1,0 +1,172 @@
+"""The recorder's ``process`` worker: the same file as in-process, and the ways it can end."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from rec_support import telemetry_frames
+
+from bench.errors import RecordingError
+from bench.recording import schemas
+from bench.recording.reader import Recording
+from bench.recording.writer import RECORDER_WORKERS, Recorder
+from drivers.codec import Codec
+
+CODEC = Codec()
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def messages_by_topic(path: Path) -> dict[str, list[tuple[int, int, int, bytes]]]:
+    out: dict[str, list[tuple[int, int, int, bytes]]] = {}
+    with open(path, "rb") as handle:
+        for _, channel, message in make_reader(handle, validate_crcs=True).iter_messages(
+                log_time_order=False):
+            out.setdefault(channel.topic, []).append(
+                (message.sequence, message.log_time, message.publish_time, message.data))
+    return out
+
+
+def metadata(path: Path) -> dict[str, dict[str, str]]:
+    with open(path, "rb") as handle:
+        return {m.name: dict(m.metadata) for m in make_reader(handle).iter_metadata()}
+
+
+def record(path: Path, worker: str) -> Recorder:
+    frames = telemetry_frames(CODEC, 1500).frames
+    with Recorder(path, worker=worker) as recorder:
+        recorder.add_metadata("run", {"clock_mode": "lockstep", "repeat_index": 0})
+        recorder.attach("spec/table4.toml", b"[spec]\n", "application/toml")
+        for i, msg in enumerate(frames):
+            recorder.on_message_received(msg)
+            if i % 700 == 0:
+                recorder.event("command_sent", drive_time_us=i, sequence=i)
+    return recorder
+
+
+def test_process_worker_writes_what_the_thread_worker_writes(tmp_path: Path) -> None:
+    thread = record(tmp_path / "thread.mcap", "thread")
+    process = record(tmp_path / "process.mcap", "process")
+    a, b = messages_by_topic(tmp_path / "thread.mcap"), messages_by_topic(tmp_path /
+                                                                          "process.mcap")
+    assert a.keys() == b.keys() and schemas.RAW_TOPIC in a
+    for topic in a:
+        if topic == schemas.EVENTS_TOPIC:  # log time is the host time of the event() call
+            assert [m[2:] for m in a[topic]] == [m[2:] for m in b[topic]]
+        else:
+            assert a[topic] == b[topic], topic
+    ma, mb = metadata(tmp_path / "thread.mcap"), metadata(tmp_path / "process.mcap")
+    for meta in (ma, mb):
+        meta[schemas.METADATA_RECORDER].pop("started_unix_ns")
+    assert ma == mb and ma["run"] == {"clock_mode": "lockstep", "repeat_index": "0"}
+    assert process.frames_written == thread.frames_written == len(a[schemas.RAW_TOPIC])
+    assert process.frame_stats == thread.frame_stats
+    assert process.frame_stats["rx"].bad_crc > 0  # the corrupted frames were classified there
+    with Recording.open(tmp_path / "process.mcap") as rec:
+        assert not rec.truncated and rec.warnings == []
+        assert rec.attachments["spec/table4.toml"] == b"[spec]\n"
+
+
+@pytest.mark.skipif(not hasattr(os, "getsid"), reason="sessions are a POSIX notion")
+def test_worker_runs_in_a_session_of_its_own(tmp_path: Path) -> None:
+    recorder = Recorder(tmp_path / "s.mcap", worker="process")
+    try:
+        pid = recorder.worker_pid
+        assert pid is not None and pid != os.getpid()
+        # a Ctrl-C at the terminal goes to the bench's process group, not to the worker
+        assert os.getsid(pid) == pid != os.getsid(0)
+    finally:
+        recorder.finish()
+    with Recorder(tmp_path / "t.mcap") as in_process:
+        assert in_process.worker_pid is None
+
+
+def test_a_killed_worker_fails_the_recording_with_its_reason(tmp_path: Path) -> None:
+    recorder = Recorder(tmp_path / "k.mcap", worker="process")
+    frames = telemetry_frames(CODEC, 200).frames
+    for msg in frames[:100]:
+        recorder.on_message_received(msg)
+    pid = recorder.worker_pid
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
+    deadline = time.monotonic() + 5
+    while time.monotonic() < deadline:  # until the writer thread notices the worker is gone
+        for msg in frames[100:]:
+            recorder.on_message_received(msg)
+        time.sleep(0.1)
+        try:
+            recorder.add_metadata("probe", {"k": 1})
+        except RecordingError as exc:
+            assert "worker" in str(exc)
+            break
+    else:
+        pytest.fail("the recorder never noticed that its worker was killed")
+    with pytest.raises(RecordingError, match=r"recording .*k\.mcap failed: .*worker"):
+        recorder.finish()
+    recorder.finish()  # safe to repeat: the error was reported once
+
+
+def test_a_killed_bench_leaves_a_complete_file(tmp_path: Path) -> None:
+    """SIGKILL of the bench's process: the worker finishes the file with what it got."""
+    path = tmp_path / "killed.mcap"
+    script = textwrap.dedent(f"""
+        import os, signal, sys, time
+        sys.path[:0] = [{str(ROOT)!r}, {str(ROOT / 'tests' / 'bench')!r}]
+        from rec_support import telemetry_frames
+        from bench.recording.writer import Recorder
+        from drivers.codec import Codec
+        recorder = Recorder({str(path)!r}, worker="process")
+        for msg in telemetry_frames(Codec(), 1000, corrupt=False).frames:
+            recorder.on_message_received(msg)
+        recorder.event("procedure_start", drive_time_us=0, procedure="p")
+        time.sleep(1.0)  # the writer thread hands everything to the worker
+        print(recorder.worker_pid, flush=True)
+        os.kill(os.getpid(), signal.SIGKILL)
+    """)
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60,
+                          cwd=tmp_path, check=False)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()
+    worker = int(proc.stdout.split()[0])
+    deadline = time.monotonic() + 20
+    while _alive(worker) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(worker), "the worker did not finish after the bench died"
+    with Recording.open(path) as rec:
+        assert not rec.truncated and rec.warnings == []
+        assert rec.signals("TelemetryForce").drive_time_us.size == 1000
+        assert rec.events("procedure_start")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # a zombie (exited, not yet reaped by its new parent) counts as finished
+    try:
+        with open(f"/proc/{pid}/stat") as handle:
+            return handle.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+def test_an_unwritable_path_fails_before_the_worker_starts(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(RecordingError, match="cannot create recording"):
+        Recorder(blocker / "run.mcap", worker="process")
+
+
+def test_an_unknown_worker_names_the_valid_ones(tmp_path: Path) -> None:
+    with pytest.raises(RecordingError, match="expected a recorder worker"):
+        Recorder(tmp_path / "x.mcap", worker="fork")
+    assert RECORDER_WORKERS == ("thread", "process")

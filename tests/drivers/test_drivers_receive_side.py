@@ -1,0 +1,125 @@
+"""The client's receive side: bursts give exactly what frame-by-frame handling gives.
+
+Frames come from the real virtual actuator node (with link defects, so refused and
+lost frames are in the stream) on the in-process bus; one ReceiveSide takes them one
+at a time, another in bursts of varying size; everything the client reads from them
+must be equal.
+"""
+
+from __future__ import annotations
+
+import uuid
+from collections.abc import Iterator
+
+import can
+import numpy as np
+import pytest
+
+from drivers.codec import Codec, Transmitter
+from drivers.receive_side import BURST_FRAMES, ReceiveListener, ReceiveSide
+from virtual_hw.ideal_model import build_ideal_drive
+from virtual_hw.interface import LinkDefects
+from virtual_hw.node import VirtualActuatorNode
+
+CODEC = Codec()
+
+
+@pytest.fixture
+def node_frames() -> Iterator[list[can.Message]]:
+    """~2.5 s of lockstep frames from the node, with corruption and a dropout."""
+    channel = f"rx-side-{uuid.uuid4().hex[:8]}"
+    node_bus = can.Bus(interface="inprocess", channel=channel, share_sent=True)
+    sink = can.Bus(interface="inprocess", channel=channel)
+    try:
+        defects = LinkDefects(corrupt_every_n=23, dropout_start_s=1.0, dropout_duration_s=0.15)
+        node = VirtualActuatorNode(node_bus, build_ideal_drive(), link_defects=defects)
+        tx = Transmitter(CODEC)
+        node._handle(tx.message("Control", {"Request": 1, "Strategy": 1, "Sequence": 1}))
+        node._handle(tx.message("ForceCommand", {"Amplitude": 700, "Frequency": 21.5,
+                                                 "Phase": 30, "Sequence": 2}))
+        for k in range(1, 26):
+            node._handle(tx.message("TimeGrant", {"GrantUntil": k * 100_000}))
+        frames = []
+        while (msg := sink.recv(0)) is not None:
+            frames.append(msg)
+        yield frames
+    finally:
+        node_bus.shutdown()
+        sink.shutdown()
+
+
+def view(side: ReceiveSide) -> dict[str, object]:
+    with side.cond:
+        side.flush_telemetry_locked()
+    snap = side.store.snapshot()
+    arrays = {f"{name}.{key}": value for name in ("force", "positions", "speeds", "currents",
+                                                   "status")
+              for key, value in vars(getattr(snap, name)).items()}
+    return {"arrays": arrays, "stats": side.receiver.stats.as_dict(),
+            "per": side.receiver.stats.per_message, "acks": side.acks,
+            "status": side.status, "drive_time": side.drive_time}
+
+
+class Collector(can.Listener):
+    def __init__(self) -> None:
+        self.got: list[can.Message] = []
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.got.append(msg)
+
+
+class BulkCollector(Collector):
+    def on_messages_received(self, msgs: list[can.Message]) -> None:
+        self.got.extend(msgs)
+
+
+@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+def test_bursts_equal_frame_by_frame(node_frames: list[can.Message], clock: str) -> None:
+    one, many = ReceiveSide(CODEC, clock, 10.0), ReceiveSide(CODEC, clock, 10.0)
+    single, bulk = Collector(), BulkCollector()
+    one.listeners.append(single)
+    many.listeners.append(bulk)
+    for msg in node_frames:
+        one.on_messages([msg])
+    sizes = np.random.default_rng(3).integers(1, 300, size=len(node_frames))
+    i = 0
+    for size in sizes:
+        if i >= len(node_frames):
+            break
+        many.on_messages(node_frames[i:i + int(size)])
+        i += int(size)
+    a, b = view(one), view(many)
+    assert a["stats"]["bad_crc"] > 0 and a["stats"]["lost"] > 0  # the defects are in there
+    assert len(a["arrays"]["force.time_us"]) > 1000  # type: ignore[arg-type]
+    for key, value in a["arrays"].items():  # type: ignore[attr-defined]
+        np.testing.assert_array_equal(b["arrays"][key], value, err_msg=key)  # type: ignore[index]
+    for key in ("stats", "per", "acks", "status", "drive_time"):
+        assert a[key] == b[key], key
+    assert single.got == node_frames and bulk.got == node_frames
+
+
+def test_listener_drains_the_bus_in_bursts_and_keeps_order() -> None:
+    channel = f"rx-drain-{uuid.uuid4().hex[:8]}"
+    with can.Bus(interface="inprocess", channel=channel) as sender, \
+            can.Bus(interface="inprocess", channel=channel) as reader:
+        side = ReceiveSide(CODEC, "lockstep", 1.0)
+        seen = BulkCollector()
+        side.listeners.append(seen)
+        tx = Transmitter(CODEC)
+        count = BURST_FRAMES + 40
+        for k in range(count):
+            sender.send(tx.message("TelemetryForce", {"DriveTime": 1000 * k, "Force": 1.0}))
+        listener = ReceiveListener(side, reader, lambda exc: None)
+        first = reader.recv(1.0)
+        assert first is not None
+        listener.on_message_received(first)
+        assert len(seen.got) == BURST_FRAMES  # one burst, bounded
+        rest = reader.recv(1.0)
+        assert rest is not None
+        listener.on_message_received(rest)
+        assert len(seen.got) == count
+        sent = [CODEC.decode(m.arbitration_id, bytes(m.data))["DriveTime"] for m in seen.got]
+        assert sent == [1000 * k for k in range(count)]
+        with side.cond:
+            side.flush_telemetry_locked()
+        assert side.drive_time == 1000 * (count - 1)
