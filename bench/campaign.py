@@ -55,9 +55,10 @@ START_TIME_US = 20_000  # first wait: one DriveStatus period (DBC 20 ms) so driv
 # on a fresh install) is silent for a while; after the first telemetry the client's own
 # short timeouts apply.
 FIRST_CONTACT_TIMEOUT_S = 60.0
-# After the last procedure: wait (in drive time) for the drive to report DISABLED, so the
-# recording shows the safe state. The nominal virtual actuator stops in about 1 s of drive
-# time; 5 s leaves room for a slower drive, which is then left stopping (it is disabled).
+# After the last procedure, and after an abort's disable: wait (in drive time) for the drive
+# to report DISABLED, so the recording shows the safe state. The nominal virtual actuator
+# stops in about 1 s of drive time; 5 s leaves room for a slower drive, which is then left
+# stopping (it is disabled).
 SAFE_STATE_WAIT_US = 5_000_000
 _NAME_RE = re.compile(r"[^A-Za-z0-9.+-]+")
 

@@ -239,7 +239,8 @@ class CampaignRun:
         return ack
 
     def _stop_safely(self, client: Any, recorder: Any, error: str, aborted: bool) -> None:
-        """Disable the drive (at once when aborting), record abort/run_end."""
+        """Disable the drive (at once when aborting), wait until it reports DISABLED or
+        FAULT (at most SAFE_STATE_WAIT_US of drive time), record abort/run_end."""
         from drivers.errors import DriverError
 
         if self._identity is not None:
@@ -258,7 +259,10 @@ class CampaignRun:
             recorder.event("note", drive_time_us=client.drive_time_us,
                            text=f"disable failed: {exc}")
             self.progress.message(f"bench run: warning: could not disable the drive: {exc}")
-        if disabled_at is not None and not aborted:
+        if disabled_at is not None:  # also on abort: the recording shows the safe state
+            if aborted:
+                self.progress.message("bench run: waiting for the drive to report DISABLED "
+                                      "(Ctrl-C twice more quits at once)")
             self._wait_for_safe_state(client, disabled_at)
         client.bench_state = BenchState.IDLE if not (aborted or error) else BenchState.ABORTING
         recorder.event("run_end", drive_time_us=client.drive_time_us,

@@ -1,7 +1,7 @@
 """Ctrl-C / SIGTERM during ``bench run --clock realtime`` (a real subprocess of the CLI).
 
-The run must disable the drive at once, finish a readable recording, and report
-the run as aborted (ERROR, exit code 3).
+The run must disable the drive at once, wait for it to report its safe state, finish a
+readable recording, and report the run as aborted (ERROR, exit code 3).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ import pytest
 
 from bench.recording import Recording
 from bench.run_record import RunRecord
-from drivers.protocol import ControlRequest
+from drivers.protocol import ControlRequest, DriveState
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 BENCH = Path(sys.executable).with_name("bench")
@@ -80,6 +80,11 @@ def test_a_signal_disables_the_drive_and_reports_the_run_aborted(
         assert disables, "no disable frame in the recording"
         assert disables[0] >= abort.log_time_ns
         assert (disables[0] - abort.log_time_ns) / 1e9 < 0.5  # sent at once
+        # the run waited for the drive to confirm its safe state before it ended
+        status = rec.signals("DriveStatus")
+        after = [int(st) for st, t in zip(status["State"], status.log_time_ns, strict=True)
+                 if int(t) > disables[0]]
+        assert after and after[-1] in (DriveState.DISABLED, DriveState.FAULT), after[-5:]
         ended = [e for e in events if e.kind == "run_end"]
         assert ended and ended[-1].fields["aborted"] is True
 
