@@ -4,9 +4,9 @@
 :class:`ReceiveListener`) and keeps, under one condition variable shared with the
 client: the drive time, the latest DriveStatus, acknowledgements, identity pages,
 bus errors and the telemetry ring buffers. Every frame goes first to the
-listeners added to the client (the recorder is one; a listener with a method
-``on_messages_received(list)`` gets each received burst in one call, others frame by
-frame), then:
+listeners added to the client (the recorder is one; a :class:`BurstListener`, with a
+method ``on_messages_received(msgs)``, gets each received burst in one call, others frame
+by frame), then:
 
 * telemetry frames are queued raw in a :class:`drivers.telemetry_batch.TelemetryBatch`
   and E2E-checked/decoded in batches (see TELEMETRY_BATCH_FRAMES below);
@@ -25,7 +25,8 @@ from __future__ import annotations
 import logging
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
+from typing import Protocol, runtime_checkable
 
 import can
 
@@ -51,6 +52,14 @@ TELEMETRY_BATCH_AGE_S: dict[str, float] = {"realtime": 0.002, "lockstep": 0.1}
 # Frames taken from the bus in one pass (one lockstep grant of 100 ms is ~230 frames).
 # Bounded so a flooded bus still lets the notifier see its stop flag between passes.
 BURST_FRAMES = 256
+
+
+@runtime_checkable
+class BurstListener(Protocol):
+    """A listener that also takes a burst of frames in one call (in arrival order);
+    :class:`bench.recording.writer.Recorder` is one. Others get frame by frame."""
+
+    def on_messages_received(self, msgs: Sequence[can.Message]) -> None: ...
 
 
 class ReceiveSide:
@@ -102,10 +111,9 @@ class ReceiveSide:
         with self.listener_lock:
             listeners = tuple(self.listeners)
         for listener in listeners:
-            many = getattr(listener, "on_messages_received", None)  # optional: a burst at once
             try:
-                if many is not None:
-                    many(msgs)
+                if isinstance(listener, BurstListener):  # optional: a burst in one call
+                    listener.on_messages_received(msgs)
                     continue
                 for msg in msgs:
                     try:
@@ -249,5 +257,12 @@ class ReceiveListener(can.Listener):
         self._on_error(exc)
 
 
-__all__ = ["BURST_FRAMES", "TELEMETRY_BATCH_AGE_S", "TELEMETRY_BATCH_FRAMES", "WAIT_POLL_S",
-           "ReceiveListener", "ReceiveSide"]
+__all__ = [
+    "BURST_FRAMES",
+    "TELEMETRY_BATCH_AGE_S",
+    "TELEMETRY_BATCH_FRAMES",
+    "WAIT_POLL_S",
+    "BurstListener",
+    "ReceiveListener",
+    "ReceiveSide",
+]

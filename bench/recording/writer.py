@@ -115,6 +115,17 @@ class Recorder(can.Listener):
         if wake:
             self._wake.set()
 
+    def on_messages_received(self, msgs: Sequence[can.Message]) -> None:
+        """Frames in arrival order, in one call (the drive client hands over its bursts
+        this way: drivers.receive_side.BurstListener); the same as one call per frame."""
+        with self._lock:
+            if self._closed:
+                return
+            self._pending.extend(msgs)
+            wake = len(self._pending) >= BATCH_WAKE
+        if wake:
+            self._wake.set()
+
     def __call__(self, msg: can.Message) -> None:
         self.on_message_received(msg)
 

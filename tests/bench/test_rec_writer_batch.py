@@ -103,3 +103,32 @@ def test_batched_recording_equals_the_per_frame_recording(tmp_path: Path) -> Non
     assert recorder.frame_stats == classifier.stats
     assert classifier.stats["rx"].bad_crc > 0 and classifier.stats["rx"].repeated > 0
     assert classifier.stats["rx"].unknown_id > 0 and classifier.stats["rx"].wrong_length > 0
+
+
+def test_bursts_handed_over_in_one_call_record_what_single_frames_record(
+        tmp_path: Path) -> None:
+    """Recorder.on_messages_received (the drive client's bursts) = one call per frame."""
+    frames = list(telemetry_frames(CODEC, 800).frames)
+
+    def topics(path: Path) -> dict[str, list[tuple[int, int, int, bytes]]]:
+        out: dict[str, list[tuple[int, int, int, bytes]]] = {}
+        with open(path, "rb") as handle:
+            for _, channel, message in make_reader(handle).iter_messages(log_time_order=False):
+                out.setdefault(channel.topic, []).append(
+                    (message.sequence, message.log_time, message.publish_time, message.data))
+        return out
+
+    with Recorder(tmp_path / "single.mcap") as single:
+        for msg in frames:
+            single.on_message_received(msg)
+    rng = random.Random(11)
+    with Recorder(tmp_path / "bursts.mcap") as bursts:
+        i = 0
+        while i < len(frames):
+            size = rng.randrange(1, 300)
+            bursts.on_messages_received(frames[i:i + size])
+            i += size
+    a, b = topics(tmp_path / "single.mcap"), topics(tmp_path / "bursts.mcap")
+    assert len(a[schemas.RAW_TOPIC]) == len(frames)
+    assert a == b
+    assert bursts.frame_stats == single.frame_stats
