@@ -15,7 +15,9 @@ Reported (issue 7):
   recording, per message; target: zero lost, zero E2E errors;
 * memory: the process's peak RSS while recording (sampled every second from
   /proc/self/statm; ``resource.getrusage`` if no sample) and the RSS growth from the
-  first sample to the end (a leaking recorder grows; a healthy one stays flat);
+  first sample to the end (a leaking recorder grows; a healthy one stays flat); with
+  the recorder's ``process`` worker (``--recorder-worker``, default, as ``bench run``
+  records) the worker's peak RSS and growth too;
 * telemetry latency percentiles (p50/p95/p99/max) of the force telemetry:
   *delivery* = receive time in the bench's listener minus the frame's send time, and
   *pacing* = send time minus drive time, less the smallest such offset (how far the
@@ -44,7 +46,7 @@ import numpy as np
 import numpy.typing as npt
 
 from bench.recording.reader import Recording
-from bench.recording.writer import Recorder
+from bench.recording.writer import RECORDER_WORKERS, Recorder
 from drivers.client import DriveClient
 from drivers.errors import DriverError
 from virtual_hw.node import VirtualActuatorNode
@@ -88,6 +90,9 @@ class SoakResult:
     recording_bytes: int
     max_heartbeat_gap_ms: float  # longest interval between the bench's heartbeats
     stopped: str = ""  # why the run stopped before its time (e.g. a watchdog fault), if it did
+    recorder_worker: str = "thread"
+    worker_peak_rss_mb: float = 0.0  # the recorder's worker process (``process`` worker)
+    worker_rss_growth_mb: float = 0.0
 
     @property
     def lost(self) -> int:
@@ -108,6 +113,9 @@ class SoakResult:
                    f"counter gaps {self.e2e_lost}")
         out.append(f"memory: peak RSS {self.peak_rss_mb:.1f} MB, growth after the first "
                    f"{RSS_SAMPLE_S:g} s {self.rss_growth_mb:+.1f} MB")
+        if self.recorder_worker == "process":
+            out.append(f"recorder worker process: peak RSS {self.worker_peak_rss_mb:.1f} MB, "
+                       f"growth {self.worker_rss_growth_mb:+.1f} MB")
         out.append(f"force telemetry delivery latency (listener - send): {self.delivery}")
         out.append(f"force telemetry pacing (send - drive time - offset): {self.pacing}")
         out.append(f"longest interval between bench heartbeats: {self.max_heartbeat_gap_ms:.1f} ms "
@@ -117,9 +125,12 @@ class SoakResult:
         return out
 
 
-def _rss_mb() -> float:
-    with open("/proc/self/statm") as f:
-        pages = int(f.read().split()[1])
+def _rss_mb(pid: int | str = "self") -> float:
+    try:
+        with open(f"/proc/{pid}/statm") as f:
+            pages = int(f.read().split()[1])
+    except (OSError, IndexError, ValueError):  # the worker has exited
+        return float("nan")
     return pages * os.sysconf("SC_PAGE_SIZE") / 1e6
 
 
@@ -182,19 +193,26 @@ def _rig(model_kind: str) -> Iterator[tuple[VirtualActuatorNode, DriveClient]]:
 
 
 def run_soak(seconds: float, path: Path, *, model: str = "ideal",
-             report_every_s: float | None = None) -> SoakResult:
+             report_every_s: float | None = None,
+             recorder_worker: str = "process") -> SoakResult:
     """Run the soak for ``seconds`` of realtime, recording to ``path``."""
     rss: list[float] = []
+    worker_rss: list[float] = []
     stop = threading.Event()
+    worker_pid: list[int] = []
 
     def sample() -> None:
         while not stop.wait(RSS_SAMPLE_S):
             rss.append(_rss_mb())
+            if worker_pid:
+                worker_rss.append(_rss_mb(worker_pid[0]))
 
     sampler = threading.Thread(target=sample, name="soak-rss", daemon=True)
     times = _DeliveryHistogram()
     with _rig(model) as (node, client):
-        recorder = Recorder(path)
+        recorder = Recorder(path, worker=recorder_worker)
+        if recorder.worker_pid is not None:
+            worker_pid.append(recorder.worker_pid)
         try:
             client.add_listener(recorder)
             client.add_listener(times)
@@ -239,12 +257,16 @@ def run_soak(seconds: float, path: Path, *, model: str = "ideal",
     # peak while recording (sampled each second); ru_maxrss also counts reading the file back
     peak = max(rss) if rss else resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3
     growth = (rss[-1] - rss[0]) if len(rss) >= 2 else 0.0
+    worker = [v for v in worker_rss if v == v]  # NaN once the worker has exited
+    worker_growth = (worker[-1] - worker[0]) if len(worker) >= 2 else 0.0
     return SoakResult(seconds=elapsed, sent=sent, recorded=recorded, e2e_errors=rx.errors,
                       e2e_lost=rx.lost, peak_rss_mb=peak, rss_growth_mb=growth,
                       delivery=times.percentiles(), pacing=Percentiles.of(pacing),
                       recording_bytes=path.stat().st_size,
                       max_heartbeat_gap_ms=float(np.diff(beats).max()) if beats.size > 1 else 0.0,
-                      stopped=stopped)
+                      stopped=stopped, recorder_worker=recorder_worker,
+                      worker_peak_rss_mb=max(worker, default=0.0),
+                      worker_rss_growth_mb=worker_growth)
 
 
 def _wait_received(client: DriveClient, sent: dict[str, int], timeout_s: float = 10.0) -> None:
@@ -262,14 +284,18 @@ def main() -> None:
                         help="realtime duration (default 10)")
     parser.add_argument("--model", choices=("physics", "ideal"), default="physics",
                         help="drive model of the virtual actuator (default physics)")
+    parser.add_argument("--recorder-worker", choices=RECORDER_WORKERS, default="process",
+                        help="where the recorder decodes and writes (default process, "
+                             "as bench run records)")
     parser.add_argument("--keep", type=Path, default=None, metavar="FILE",
                         help="keep the recording at FILE (default: a temporary file)")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         path = args.keep if args.keep is not None else Path(tmp) / "soak.mcap"
-        print(f"soak: {args.minutes:g} min, {args.model} model, realtime clock -> {path}",
-              flush=True)
-        result = run_soak(args.minutes * 60.0, path, model=args.model, report_every_s=60.0)
+        print(f"soak: {args.minutes:g} min, {args.model} model, realtime clock, recorder "
+              f"worker {args.recorder_worker} -> {path}", flush=True)
+        result = run_soak(args.minutes * 60.0, path, model=args.model, report_every_s=60.0,
+                          recorder_worker=args.recorder_worker)
         for line in result.lines():
             print(line)
         ok = result.lost == 0 and result.e2e_errors == 0 and not result.stopped
