@@ -143,6 +143,8 @@ class Recorder(can.Listener):
         publish_ns = log_ns if drive_time_us is None else int(drive_time_us) * 1000
         with self._lock:
             if self._closed:
+                if self._error is not None:  # the writer stopped on an error: say which
+                    raise RecordingError(f"recording {self.path} failed: {self._error}")
                 raise RecordingError(f"recording {self.path} is already finished")
             self._events.append(PendingEvent(len(self._pending), log_ns, publish_ns, data))
 

@@ -108,6 +108,8 @@ def test_a_killed_worker_fails_the_recording_with_its_reason(tmp_path: Path) -> 
             break
     else:
         pytest.fail("the recorder never noticed that its worker was killed")
+    with pytest.raises(RecordingError, match=r"k\.mcap failed: .*worker"):
+        recorder.event("procedure_start", drive_time_us=0)  # says why, not just "finished"
     with pytest.raises(RecordingError, match=r"recording .*k\.mcap failed: .*worker"):
         recorder.finish()
     recorder.finish()  # safe to repeat: the error was reported once

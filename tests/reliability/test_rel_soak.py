@@ -42,6 +42,6 @@ def test_short_soak_loses_no_frame(tmp_path: Path) -> None:
     assert rate > 0.9 * EXPECTED_FPS  # full telemetry rate, paced by the wall clock
     assert result.rss_growth_mb < 50.0  # flat: a 6 s recording is ~1 MB on disk
     assert result.recorder_worker == "process"  # as bench run records
-    assert 0 < result.worker_peak_rss_mb and result.worker_rss_growth_mb < 50.0
+    assert result.worker_peak_rss_mb > 0 and result.worker_rss_growth_mb < 50.0
     for figure in (result.delivery, result.pacing):
         assert math.isfinite(figure.p99_ms) and 0 <= figure.p50_ms <= figure.max_ms
