@@ -8,8 +8,15 @@ seconds per wall second) and their ratio. Two ways of calling the model are
 timed: one long block (the kernel's own speed) and blocks of 50 ms and of the CAN
 node's chunk (virtual_hw/node.py MAX_ADVANCE_US, 100 ms: how the node calls it in
 lockstep with the bench's default grant), including the supervisor's per-block planning.
+Each figure is the median of ``--repeats`` runs (default 3: the machine is shared).
+
+With ``--baseline DIR`` (another source tree of this project, e.g. an older commit
+extracted by ``git archive <rev> | tar -x -C DIR``) the compiled model of that tree
+is timed too, in subprocesses alternating run by run with this tree's, and printed
+beside it: before/after figures measured side by side in one run.
 
     .venv/bin/python benchmarks/emulator.py [--seconds 5] [--python-seconds 0.05]
+                                            [--baseline DIR]
 """
 
 from __future__ import annotations
@@ -17,13 +24,19 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 TARGET_RTF = 500.0
 WARM_UP_US = 50_000
 BLOCK_MODES = {"blocks_50ms": 50_000, "blocks_node": 0}  # 0: the node's MAX_ADVANCE_US
+MODES = ("one_block", *BLOCK_MODES)
+ROOT = Path(__file__).resolve().parent.parent
+
+Figures = dict[str, list[float]]
 
 
 def _timed_drive(mode: str, seconds: float) -> float:
@@ -47,24 +60,43 @@ def _timed_drive(mode: str, seconds: float) -> float:
     return time.perf_counter() - start
 
 
-def measure(seconds: float, repeats: int) -> dict[str, float]:
-    """Real-time factors (best of ``repeats``: the machine is shared) of one process."""
+def measure(seconds: float, repeats: int) -> Figures:
+    """Real-time factors of ``repeats`` runs of each mode, in this process."""
     from virtual_hw.parameters import load_config
 
-    results = {mode: seconds / min(_timed_drive(mode, seconds) for _ in range(repeats))
-               for mode in ("one_block", *BLOCK_MODES)}
-    results["step_us"] = float(load_config().parameters.simulation.step_us)
+    results = {mode: [seconds / _timed_drive(mode, seconds) for _ in range(repeats)]
+               for mode in MODES}
+    results["step_us"] = [float(load_config().parameters.simulation.step_us)]
     return results
 
 
-def _run_pure_python(seconds: float) -> dict[str, float]:
-    env = dict(os.environ, NUMBA_DISABLE_JIT="1")
+def _worker(seconds: float, repeats: int, *, tree: Path = ROOT, no_jit: bool = False
+            ) -> Figures:
+    """:func:`measure` in a subprocess that imports the project from ``tree``."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    if no_jit:
+        env["NUMBA_DISABLE_JIT"] = "1"
     out = subprocess.run(
-        [sys.executable, __file__, "--worker", "--seconds", str(seconds), "--repeats", "1"],
+        [sys.executable, str(Path(__file__).resolve()), "--worker", "--tree", str(tree),
+         "--seconds", str(seconds), "--repeats", str(repeats)],
         env=env, check=True, capture_output=True, text=True,
     )
-    result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
+    result: Figures = json.loads(out.stdout.strip().splitlines()[-1])
     return result
+
+
+def _alternating(seconds: float, repeats: int, trees: dict[str, Path]) -> dict[str, Figures]:
+    """One run per tree in turn, ``repeats`` rounds (shared-machine load hits both)."""
+    runs: dict[str, Figures] = {name: {} for name in trees}
+    for _ in range(repeats):
+        for name, tree in trees.items():
+            for key, values in _worker(seconds, 1, tree=tree).items():
+                runs[name].setdefault(key, []).extend(values)
+    return runs
+
+
+def _median(figures: Figures, mode: str) -> float:
+    return statistics.median(figures[mode])
 
 
 def main() -> int:
@@ -74,29 +106,53 @@ def main() -> int:
     parser.add_argument("--python-seconds", type=float, default=0.05,
                         help="simulated seconds for the JIT-disabled model (default 0.05)")
     parser.add_argument("--repeats", type=int, default=3,
-                        help="timed runs per mode; the best counts (default 3)")
+                        help="timed runs per mode; the median counts (default 3)")
+    parser.add_argument("--baseline", type=Path, default=None,
+                        help="another source tree of the project to time side by side")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--tree", type=Path, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
+        if args.tree is not None:
+            sys.path.insert(0, str(args.tree))
         print(json.dumps(measure(args.seconds, args.repeats)))
         return 0
-    compiled = measure(args.seconds, args.repeats)
-    python = _run_pure_python(args.python_seconds)
-    print(f"virtual actuator, production step {compiled['step_us']:.0f} us, both sides")
-    print(f"{'':24s}{'compiled':>12s}{'JIT disabled':>14s}{'ratio':>10s}")
+    if args.baseline is not None and not (args.baseline / "virtual_hw" / "simulation.py").is_file():
+        print(f"error: --baseline: expected a source tree of this project, but got "
+              f"{args.baseline} (no virtual_hw/simulation.py)", file=sys.stderr)
+        return 2
+    trees = {"compiled": ROOT}
+    if args.baseline is not None:
+        trees["baseline"] = args.baseline.resolve()
+    runs = _alternating(args.seconds, args.repeats, trees)
+    compiled = runs["compiled"]
+    python = _worker(args.python_seconds, 1, no_jit=True)
+    print(f"virtual actuator, production step {compiled['step_us'][0]:.0f} us, both sides "
+          f"(medians of {args.repeats})")
+    header = f"{'':24s}{'compiled':>12s}{'JIT disabled':>14s}{'ratio':>10s}"
+    if "baseline" in runs:
+        header += f"{'baseline':>12s}{'speed-up':>10s}"
+    print(header)
     from virtual_hw.node import MAX_ADVANCE_US
 
     node_label = f"{MAX_ADVANCE_US // 1000} ms blocks (node)"
     for mode, label in (("one_block", "one long block"), ("blocks_50ms", "50 ms blocks"),
                         ("blocks_node", node_label)):
-        c, p = compiled[mode], python[mode]
-        print(f"{label:24s}{c:11.1f}x{p:13.3f}x{c / p:9.0f}x")
+        c, p = _median(compiled, mode), _median(python, mode)
+        line = f"{label:24s}{c:11.1f}x{p:13.3f}x{c / p:9.0f}x"
+        if "baseline" in runs:
+            b = _median(runs["baseline"], mode)
+            line += f"{b:11.1f}x{c / b:9.2f}x"
+        print(line)
     print(f"simulated: {args.seconds:g} s compiled, {args.python_seconds:g} s JIT disabled")
-    verdict = "meets" if compiled["one_block"] >= TARGET_RTF else "misses"
-    print(f"target >= {TARGET_RTF:.0f}x real time (compiled, one block): {verdict}")
+    if "baseline" in runs:
+        print(f"baseline: {trees['baseline']} (runs alternating with this tree's)")
+    for mode, what in (("one_block", "one block"), ("blocks_node", node_label)):
+        verdict = "meets" if _median(compiled, mode) >= TARGET_RTF else "misses"
+        print(f"target >= {TARGET_RTF:.0f}x real time (compiled, {what}): {verdict}")
     return 0
 
 
 if __name__ == "__main__":
-    sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+    sys.path.insert(0, str(ROOT))
     raise SystemExit(main())

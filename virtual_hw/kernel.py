@@ -67,6 +67,15 @@ from virtual_hw.plant import (
     X_WM,
     side_step,
 )
+from virtual_hw.supervisor_records import (  # noqa: F401 (re-exported)
+    N_REFERENCE,
+    R_DE,
+    R_E,
+    R_ENABLED,
+    R_THETA,
+    R_W,
+    REFERENCE_ROWS,
+)
 
 # -- global (both sides) state ---------------------------------------------------
 GLOBAL_STATES = ("force_sensor", "loops_enabled", "true_force")
@@ -80,10 +89,8 @@ OVER_CURRENT = int(FaultBit.OVER_CURRENT)
 OVER_SPEED = int(FaultBit.OVER_SPEED)
 ENCODER = int(FaultBit.ENCODER)
 
-# -- rows of the reference matrix (one column per position-loop time) -------------
-REFERENCE_ROWS = ("mean_angle", "half_difference", "half_difference_rate", "speed", "enabled")
-R_THETA, R_E, R_DE, R_W, R_ENABLED = range(5)
-N_REFERENCE = len(REFERENCE_ROWS)
+# -- rows of the reference matrix (one column per position-loop time): the layout
+# Supervisor.plan_into writes (defined in virtual_hw.supervisor_records) -------------
 
 # -- entries of the timing vector (integers) ------------------------------------------
 TIMING = ("t0_us", "n_steps", "step_us", "current_period_us", "speed_period_us",
@@ -133,8 +140,9 @@ def run_block(plant: FloatArray, ctrl: FloatArray, glob: FloatArray, sp: FloatAr
 
     ``ref`` (N_REFERENCE, n) holds one column per position-loop time in
     [t0, t0 + n_steps dt); ``current_noise`` (n_steps, 2) and ``force_noise`` (one
-    per fast sample) are standard normal draws; ``fast_out``/``slow_out`` get one
-    row per 1 ms / 10 ms sample in (t0, t0 + n_steps dt] (FAST_/SLOW_COLUMNS).
+    per fast sample) are standard normal draws; ``fast_out``/``slow_out`` (one row per
+    FAST_/SLOW_COLUMNS entry) get one column per 1 ms / 10 ms sample in
+    (t0, t0 + n_steps dt].
     States are read into locals and written back at the end.
     """
     t0_us = timing[T_T0]
@@ -255,17 +263,17 @@ def run_block(plant: FloatArray, ctrl: FloatArray, glob: FloatArray, sp: FloatAr
             stuck = t + dt_us >= stuck_from_us
             enc1 = _encoder(th1, enc1, quantum, stuck and stuck_side == 1)
             enc2 = _encoder(th2, enc2, quantum, stuck and stuck_side == 2)
-            fast_out[i_fast, 0] = force + f_noise * force_noise[i_fast]
-            fast_out[i_fast, 1] = enc1
-            fast_out[i_fast, 2] = enc2
+            fast_out[0, i_fast] = force + f_noise * force_noise[i_fast]
+            fast_out[1, i_fast] = enc1
+            fast_out[2, i_fast] = enc2
             i_fast += 1
         c_fast -= 1
         if c_slow == 0:
             c_slow = n_slow
-            slow_out[i_slow, 0] = wmeas1
-            slow_out[i_slow, 1] = wmeas2
-            slow_out[i_slow, 2] = imeas1
-            slow_out[i_slow, 3] = imeas2
+            slow_out[0, i_slow] = wmeas1
+            slow_out[1, i_slow] = wmeas2
+            slow_out[2, i_slow] = imeas1
+            slow_out[3, i_slow] = imeas2
             i_slow += 1
         c_slow -= 1
     plant[0, X_I], plant[0, X_WM], plant[0, X_PHIM] = i1, wm1, ph1

@@ -36,11 +36,6 @@ from virtual_hw.kernel import (
     N_GLOBAL,
     N_REFERENCE,
     N_TIMING,
-    R_DE,
-    R_E,
-    R_ENABLED,
-    R_THETA,
-    R_W,
     T_CUR,
     T_DT,
     T_N,
@@ -158,7 +153,13 @@ class VirtualDrive(SupervisedDrive):
 
     # -- simulation -----------------------------------------------------------------
     def advance(self, until_us: int) -> TelemetryBlock:
-        """Run firmware and plant until ``until_us``; one kernel call for the block."""
+        """Run firmware and plant until ``until_us``; one kernel call for the block.
+
+        The per-block bookkeeping around the kernel is kept small (the node calls
+        this once per <= 100 ms): sample grids from integer arithmetic, references
+        planned straight into the kernel's reference matrix, telemetry arrays as
+        row views of the kernel's outputs.
+        """
         until_us = int(until_us)
         previous = self._time_us
         if until_us < previous:
@@ -169,79 +170,83 @@ class VirtualDrive(SupervisedDrive):
         t_end = max(t0, (until_us // dt) * dt)
         n_steps = (t_end - t0) // dt
         period = self._position_period_us
-        ticks = np.arange(-(-t0 // period) * period, t_end, period, dtype=np.int64)
+        first_tick = -(-t0 // period) * period
+        n_ticks = max(0, -(-(t_end - first_tick) // period))  # ticks in [t0, t_end)
         status_times = _grid(previous, until_us, STATUS_PERIOD_US)
-        planned_status = status_times[status_times <= t_end]
-        plan_times = self._plan_times(ticks, planned_status, t_end)
-        plan = self._supervisor.plan(plan_times)
-        n_ticks = ticks.shape[0]
-        at_ticks: slice | IntArray = slice(0, n_ticks)
-        if plan_times.shape[0] > n_ticks + 1:
-            at_ticks = np.searchsorted(plan_times, ticks)
+        n_planned = int(np.count_nonzero(status_times <= t_end))
+        planned_status = status_times[:n_planned]
+        if n_planned and STATUS_PERIOD_US % period == 0:
+            # Every status time but t_end is a tick: plan the ticks (+ t_end).
+            last = t_end if planned_status[-1] == t_end else first_tick + (n_ticks - 1) * period
+            plan_times = np.arange(first_tick, last + 1, period, dtype=np.int64)
+        elif n_planned:
+            plan_times = np.union1d(
+                np.arange(first_tick, t_end, period, dtype=np.int64), planned_status)
+        else:
+            plan_times = np.arange(first_tick, t_end, period, dtype=np.int64)
+        n_plan = plan_times.shape[0]
+        ref = np.empty((N_REFERENCE, n_plan))
+        plan_state = np.empty(n_plan, dtype=np.int64)
+        plan_bits = np.empty(n_plan, dtype=np.int64)
+        self._supervisor.plan_into(plan_times, ref, plan_state, plan_bits)
+        if n_plan > n_ticks + 1:  # status times between the ticks: keep the ticks' columns
+            ref = ref[:, np.searchsorted(plan_times, first_tick + period * np.arange(n_ticks))]
         fast_times = _grid(t0, t_end, FAST_PERIOD_US)
         slow_times = _grid(t0, t_end, SLOW_PERIOD_US)
-        fast = np.empty((fast_times.shape[0], 3))
-        slow = np.empty((slow_times.shape[0], 4))
+        fast = np.empty((3, fast_times.shape[0]))
+        slow = np.empty((4, slow_times.shape[0]))
         faults = 0
         if n_steps:
-            ref = np.empty((N_REFERENCE, n_ticks))
-            ref[R_THETA] = plan.mean_angle_rad[at_ticks]
-            ref[R_E] = plan.half_difference_rad[at_ticks]
-            ref[R_DE] = plan.half_difference_rate_rad_s[at_ticks]
-            ref[R_W] = plan.speed_rad_s[at_ticks]
-            ref[R_ENABLED] = plan.enabled[at_ticks]
-            timing = self._timing.copy()
+            timing = self._timing
             timing[T_T0] = t0
             timing[T_N] = n_steps
-            current_noise = np.asarray(
-                self._current_rng.standard_normal((n_steps, 2), dtype=np.float32))
-            force_noise = np.asarray(
-                self._force_rng.standard_normal((fast_times.shape[0],), dtype=np.float32))
+            current_noise = self._current_rng.standard_normal((n_steps, 2), dtype=np.float32)
+            force_noise = self._force_rng.standard_normal((fast_times.shape[0],), dtype=np.float32)
             faults = run_block(
                 self._plant, self._ctrl, self._glob, self._side, self._fw,
                 int(self._supervisor.strategy), timing, ref, current_noise, force_noise,
                 fast, slow)
         self._sim_us = t_end
         self._time_us = until_us
-        at_status = np.searchsorted(plan_times, planned_status)
-        state = np.empty(status_times.shape[0], dtype=np.int64)
-        bits = np.empty(status_times.shape[0], dtype=np.int64)
-        n_planned = planned_status.shape[0]
-        state[:n_planned] = plan.state[at_status]
-        bits[:n_planned] = plan.fault_bits[at_status]
+        n_status = status_times.shape[0]
+        state = np.empty(n_status, dtype=np.int64)
+        bits = np.empty(n_status, dtype=np.int64)
+        if n_planned:
+            at_status = np.searchsorted(plan_times, planned_status)
+            state[:n_planned] = plan_state[at_status]
+            bits[:n_planned] = plan_bits[at_status]
         if faults:
             self._supervisor.fault(t_end, int(faults))
             if n_planned and planned_status[-1] == t_end:
                 state[n_planned - 1] = int(self._supervisor.state)
                 bits[n_planned - 1] = self._supervisor.fault_bits
-        state[n_planned:] = int(self._supervisor.state)
-        bits[n_planned:] = self._supervisor.fault_bits
+        if n_planned < n_status:
+            state[n_planned:] = int(self._supervisor.state)
+            bits[n_planned:] = self._supervisor.fault_bits
         return self._telemetry(fast_times, fast, slow_times, slow, status_times, state, bits)
-
-    def _plan_times(self, ticks: IntArray, status: IntArray, t_end: int) -> IntArray:
-        """Position-loop times plus the status times that are not among them."""
-        if status.shape[0] == 0:
-            return ticks
-        if STATUS_PERIOD_US % self._position_period_us == 0:  # all but t_end are ticks
-            return np.append(ticks, t_end) if status[-1] == t_end else ticks
-        return np.union1d(ticks, status)
 
     def _telemetry(self, fast_times: IntArray, fast: npt.NDArray[np.float64],
                    slow_times: IntArray, slow: npt.NDArray[np.float64],
                    status_times: IntArray, state: IntArray, bits: IntArray) -> TelemetryBlock:
+        """The block's telemetry; ``fast``/``slow`` are the kernel's (columns, samples)
+        outputs, owned by this block, so its rows are handed out as views."""
         counts_per_turn = 2**self._encoder_bits
         lsb_rad = 2.0 * math.pi / counts_per_turn
-        positions = (np.rint(fast[:, 1:3] / lsb_rad) % counts_per_turn) * (360.0 / counts_per_turn)
+        positions = fast[1:3] / lsb_rad
+        np.rint(positions, out=positions)
+        np.remainder(positions, counts_per_turn, out=positions)
+        positions *= 360.0 / counts_per_turn
+        speeds = slow[0:2] * RAD_S_TO_RPM
         return TelemetryBlock(
             fast_time_us=fast_times,
-            force_n=fast[:, 0].copy(),
-            position1_deg=positions[:, 0].copy(),
-            position2_deg=positions[:, 1].copy(),
+            force_n=fast[0],
+            position1_deg=positions[0],
+            position2_deg=positions[1],
             slow_time_us=slow_times,
-            speed1_rpm=slow[:, 0] * RAD_S_TO_RPM,
-            speed2_rpm=slow[:, 1] * RAD_S_TO_RPM,
-            current1_a=slow[:, 2].copy(),
-            current2_a=slow[:, 3].copy(),
+            speed1_rpm=speeds[0],
+            speed2_rpm=speeds[1],
+            current1_a=slow[2],
+            current2_a=slow[3],
             status_time_us=status_times,
             state=state,
             fault_bits=bits,

@@ -81,6 +81,12 @@ from virtual_hw.errors import SupervisorTimeError
 from virtual_hw.interface import CommandOutcome, DriveIdentity
 from virtual_hw.supervisor_records import (
     HALF_PI,
+    N_REFERENCE,
+    R_DE,
+    R_E,
+    R_ENABLED,
+    R_THETA,
+    R_W,
     TWO_PI,
     US,
     FloatArray,
@@ -102,6 +108,11 @@ class _Mode(enum.Enum):
 
 
 _LOCKED = (_Mode.SPEED_UP, _Mode.FORCE_IN, _Mode.RUN, _Mode.FORCE_OUT)
+_STATE_OF_MODE = {
+    _Mode.IDLE: DriveState.DISABLED, _Mode.SPEED_UP: DriveState.SPIN_UP,
+    _Mode.FORCE_IN: DriveState.SPIN_UP, _Mode.RUN: DriveState.RUNNING,
+    _Mode.FORCE_OUT: DriveState.STOPPING, _Mode.SPEED_DOWN: DriveState.STOPPING,
+}
 
 
 class Supervisor:
@@ -137,6 +148,9 @@ class Supervisor:
         self._amp0 = 0.0
         self._amp_t = 0
         self.applied_frequencies: list[tuple[int, float]] = []  # (applied time, f*) history
+        # True: segments with constant references are filled by _fill_constant (fast,
+        # bit-identical); False: everything elementwise (tests compare the two).
+        self.constant_segment_shortcut = True
 
     # -- properties --------------------------------------------------------
     @property
@@ -221,32 +235,41 @@ class Supervisor:
         """Advance through increasing drive times and return the references at each."""
         times = np.asarray(times_us, dtype=np.int64)
         n = times.shape[0]
-        if n and (times[0] < self._time or np.any(np.diff(times) <= 0)):
+        rows = np.empty((N_REFERENCE, n))
+        state = np.empty(n, dtype=np.int64)
+        bits = np.empty(n, dtype=np.int64)
+        self.plan_into(times, rows, state, bits)
+        return ReferencePlan(
+            times_us=times, mean_angle_rad=rows[R_THETA], half_difference_rad=rows[R_E],
+            half_difference_rate_rad_s=rows[R_DE], speed_rad_s=rows[R_W], state=state,
+            fault_bits=bits, enabled=rows[R_ENABLED] > 0.5,
+        )
+
+    def plan_into(self, times: IntArray, rows: FloatArray, state: IntArray,
+                  bits: IntArray) -> None:
+        """:meth:`plan` into caller-owned arrays (the per-block path of the drive model).
+
+        ``times`` (int64, strictly increasing, none before the last planned time);
+        ``rows`` (N_REFERENCE, len(times)) gets the references in the layout of
+        ``REFERENCE_ROWS``; ``state`` and ``bits`` (int64) the DriveState and fault bits.
+        """
+        n = times.shape[0]
+        if n and (times[0] < self._time or (n > 1 and bool((times[1:] <= times[:-1]).any()))):
             raise SupervisorTimeError(
                 f"expected strictly increasing times from {self._time} us, but got "
                 f"{times[0]}..{times[-1]} us (not increasing or before the last planned time)"
             )
-        out = {
-            "theta": np.empty(n), "e": np.empty(n), "de": np.empty(n), "w": np.empty(n),
-            "state": np.empty(n, dtype=np.int64), "bits": np.empty(n, dtype=np.int64),
-            "enabled": np.empty(n, dtype=bool),
-        }
         i = 0
         while i < n:
             event = self._next_event_time()
-            j = n if event is None else int(np.searchsorted(times, event, side="left"))
+            j = n if event is None else int(times.searchsorted(event))
             if j > i:
-                self._fill(times[i:j], out, i)
+                self._fill(times, i, j, rows, state, bits)
                 i = j
             if event is not None and i < n:
                 self._handle_event(event)
         if n:
             self._time = int(times[-1])
-        return ReferencePlan(
-            times_us=times, mean_angle_rad=out["theta"], half_difference_rad=out["e"],
-            half_difference_rate_rad_s=out["de"], speed_rad_s=out["w"], state=out["state"],
-            fault_bits=out["bits"], enabled=out["enabled"],
-        )
 
     # -- internals: validation and control ---------------------------------
     def _validate(self, amplitude_n: float, frequency_hz: float, phase_deg: float) -> CommandResult:
@@ -401,11 +424,7 @@ class Supervisor:
     def _state_of(self, mode: _Mode) -> DriveState:
         if self._faulted:
             return DriveState.FAULT
-        return {
-            _Mode.IDLE: DriveState.DISABLED, _Mode.SPEED_UP: DriveState.SPIN_UP,
-            _Mode.FORCE_IN: DriveState.SPIN_UP, _Mode.RUN: DriveState.RUNNING,
-            _Mode.FORCE_OUT: DriveState.STOPPING, _Mode.SPEED_DOWN: DriveState.STOPPING,
-        }[mode]
+        return _STATE_OF_MODE[mode]
 
     def _phi(self) -> float:
         return math.radians(self._set_point.phase_deg + self.config.phase_offset_deg)
@@ -518,26 +537,79 @@ class Supervisor:
             return np.where(self._half_difference(t) < HALF_PI, rate, 0.0)
         return np.zeros(t.shape)
 
-    def _fill(self, t: IntArray, out: dict[str, npt.NDArray[np.generic]], start: int) -> None:
-        """Fill samples ``t`` (all before the next event) for the current mode."""
-        stop = start + t.shape[0]
-        if self._mode is _Mode.FORCE_IN:
+    def _fill(self, times: IntArray, start: int, stop: int, rows: FloatArray,
+              state: IntArray, bits: IntArray) -> None:
+        """Fill columns [start, stop) (all before the next event) for the current mode."""
+        mode = self._mode
+        t = times[start:stop]
+        if mode is _Mode.FORCE_IN:
             reached = self._force_in_line(t) <= self._target_half_difference(t)
             if reached.any():
                 k = int(np.argmax(reached))
                 if k:
-                    self._fill(t[:k], out, start)
+                    self._fill(times, start, start + k, rows, state, bits)
                 self._enter(_Mode.RUN, int(t[k]))
-                self._fill(t[k:], out, start + k)
+                self._fill(times, start + k, stop, rows, state, bits)
                 return
-        out["theta"][start:stop] = self._mean_angle(t)
-        out["e"][start:stop] = self._half_difference(t)
-        out["de"][start:stop] = self._half_difference_rate(t)
-        out["w"][start:stop] = self._speed(t)
-        out["state"][start:stop] = int(self._state_of(self._mode))
-        out["bits"][start:stop] = self._fault_bits
-        out["enabled"][start:stop] = self._mode is not _Mode.IDLE
+        state[start:stop] = int(_STATE_OF_MODE[mode] if not self._faulted else DriveState.FAULT)
+        bits[start:stop] = self._fault_bits
+        rows[R_ENABLED, start:stop] = 0.0 if mode is _Mode.IDLE else 1.0
+        if self.constant_segment_shortcut and self._fill_constant(t, mode, rows[:, start:stop]):
+            return
+        rows[R_THETA, start:stop] = self._mean_angle(t)
+        rows[R_E, start:stop] = self._half_difference(t)
+        rows[R_DE, start:stop] = self._half_difference_rate(t)
+        rows[R_W, start:stop] = self._speed(t)
 
+    def _locked_angle_into(self, t: IntArray, out: FloatArray) -> None:
+        """The locked mean angle of :meth:`_mean_angle` (psi* + phi* - turns), in place:
+        the same operations in the same order."""
+        np.subtract(t, self._psi_t, out=out, casting="unsafe")
+        out *= US
+        out *= self._omega
+        out += self._psi_anchor
+        out += self._phi()
+        out -= self._turns
+
+    def _fill_constant(self, t: IntArray, mode: _Mode, rows: FloatArray) -> bool:
+        """Shortcut of :meth:`_fill` for the segments whose references, but the mean
+        angle (and the speed while spinning up), are constant: at rest, spinning up,
+        running at a settled amplitude. Each constant is evaluated once and each
+        varying row with the same numpy operations as the elementwise path, so the
+        values are bit-identical to it. Returns False where it does not apply."""
+        if mode is _Mode.IDLE:
+            rows[R_THETA] = self._theta0
+            rows[R_E] = HALF_PI
+            rows[R_DE] = 0.0
+            rows[R_W] = 0.0
+            return True
+        if mode is _Mode.SPEED_UP:  # the ramp's speed evaluated once, e* = pi/2
+            speed = self._speed_up_speed(t)
+            theta = rows[R_THETA]
+            self._locked_angle_into(t, theta)
+            theta += (self._omega - speed) ** 2 / (2.0 * self.config.spin_up_acceleration_rad_s2)
+            if t.shape[0] and t[0] < self._t0:  # dwelling samples: as in _mean_angle
+                at_start = (self._psi_at(self._t0) + self._phi() - self._turns
+                            + self._lead_at_t0())
+                rows[R_THETA] = np.where(t < self._t0, at_start, theta)
+            rows[R_E] = HALF_PI
+            rows[R_DE] = 0.0
+            rows[R_W] = speed
+            return True
+        if mode is not _Mode.RUN:
+            return False
+        target = self._set_point.amplitude_n
+        if not (self.config.amplitude_slew_n_per_s is None or self._amp0 == target):
+            return False
+        self._locked_angle_into(t, rows[R_THETA])
+        # Eq. (6) at the constant amplitude (_target_half_difference), its rate
+        # (_target_half_difference_rate with a zero amplitude rate: -0.0 unless saturated).
+        capacity = self._force_capacity()
+        ratio = min(max(target / capacity, 0.0), 1.0)
+        rows[R_E] = np.arccos(np.float64(ratio))
+        rows[R_DE] = -0.0 if ratio < 1.0 else 0.0
+        rows[R_W] = self._omega
+        return True
 
 __all__ = [
     "ForceSetPoint",

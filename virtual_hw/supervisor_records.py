@@ -24,6 +24,13 @@ US = 1e-6  # seconds per microsecond
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
 
+# -- rows of a reference matrix (one column per planned time; Supervisor.plan_into) --
+# The block kernel (virtual_hw.kernel.run_block) reads this layout directly; the
+# "enabled" row holds 1.0 (loops active) or 0.0.
+REFERENCE_ROWS = ("mean_angle", "half_difference", "half_difference_rate", "speed", "enabled")
+R_THETA, R_E, R_DE, R_W, R_ENABLED = range(5)
+N_REFERENCE = len(REFERENCE_ROWS)
+
 
 @dataclass(frozen=True)
 class SupervisorConfig:
@@ -131,6 +138,13 @@ def reference_phase_rad(
 
 __all__ = [
     "HALF_PI",
+    "N_REFERENCE",
+    "REFERENCE_ROWS",
+    "R_DE",
+    "R_E",
+    "R_ENABLED",
+    "R_THETA",
+    "R_W",
     "TWO_PI",
     "US",
     "FloatArray",
