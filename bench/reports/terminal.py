@@ -30,7 +30,8 @@ def render_terminal(record: RunRecord, colour: bool = False) -> str:
     lines = [
         f"DUT {record.dut.serial or '?'}  firmware {record.dut.identity or '?'}  "
         f"strategy {record.dut.strategy or '?'}",
-        f"station {record.station.id or '?'}  operator {record.station.operator or '?'}  "
+        f"station {record.station.id or '(none)'}  "
+        f"operator {record.station.operator or '(not given)'}  "
         f"clock {record.clock_mode or '?'}  spec {record.spec_hash[:12] or '?'}",
     ]
     if record.recording_path:

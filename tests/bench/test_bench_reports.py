@@ -81,6 +81,7 @@ def test_terminal_has_every_measurement_aligned_and_plain() -> None:
         assert row[verdict_column:].startswith(verdict), row
     assert any("frequency_accuracy" in r and "aborted" in r for r in rows)
     assert "<= 0.5 s" in text and "±0.01" in text and "5.3 %" in text
+    assert "station (none)  operator (not given)" in text  # no station file, no operator
     assert lines[-1].startswith(
         "ERROR: 1 passed, 1 failed, 1 inconclusive, 1 errors, 1 informational")
 
