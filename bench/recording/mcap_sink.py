@@ -24,6 +24,7 @@ the open chunk is older than ``chunk_interval_s - poll_s`` by the wall clock.
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -123,21 +124,27 @@ class RecordingSink:
         except RuntimeError:  # another mcap release: the stock writer, slower but the same bytes
             self._writer = Writer(self._file, chunk_size=MAX_CHUNK_BYTES,
                                   compression=COMPRESSION[compression])
-        self._writer.start(profile=schemas.PROFILE, library=f"actuator-bench {__version__}")
-        self._register_channels()
         self._sequence = 0
         self._chunk_first_log: int | None = None
         self._chunk_opened = 0.0
         self.frames_written = 0
-        self.add_metadata(schemas.METADATA_RECORDER, {
-            "bench_version": __version__,
-            "raw_encoding": schemas.RAW_ENCODING,
-            "chunk_interval_s": repr(self.chunk_interval_s),
-            "compression": compression,
-            "started_unix_ns": str(time.time_ns()),
-        })
-        if attach_dbc:
-            self.attach(schemas.DBC_ATTACHMENT, dbc_text.encode(), schemas.DBC_MEDIA_TYPE)
+        try:  # the header, channels and first records reach the disk here (disk full ...)
+            self._writer.start(profile=schemas.PROFILE,
+                               library=f"actuator-bench {__version__}")
+            self._register_channels()
+            self.add_metadata(schemas.METADATA_RECORDER, {
+                "bench_version": __version__,
+                "raw_encoding": schemas.RAW_ENCODING,
+                "chunk_interval_s": repr(self.chunk_interval_s),
+                "compression": compression,
+                "started_unix_ns": str(time.time_ns()),
+            })
+            if attach_dbc:
+                self.attach(schemas.DBC_ATTACHMENT, dbc_text.encode(), schemas.DBC_MEDIA_TYPE)
+        except OSError as exc:
+            with contextlib.suppress(OSError):  # closing flushes, and may fail the same way
+                self._file.close()
+            raise RecordingError(f"cannot write recording {self.path}: {exc}") from exc
 
     # -- public API ----------------------------------------------------------
     @property
@@ -148,6 +155,13 @@ class RecordingSink:
     @property
     def closed(self) -> bool:
         return self._file.closed
+
+    @property
+    def failure(self) -> str | None:
+        """Always None: this sink's errors are raised by the call that meets them (the
+        same property of :class:`~bench.recording.sink_process.SinkProcess` reports a
+        worker that died between calls)."""
+        return None
 
     def write_event(self, log_ns: int, publish_ns: int, data: bytes) -> None:
         """Write one bench event (JSON ``data``) now."""
@@ -190,8 +204,10 @@ class RecordingSink:
             self._file.close()
 
     def close(self) -> None:
-        """Close the file without the summary (after an error)."""
-        self._file.close()
+        """Close the file without the summary (after an error; a failing flush is
+        ignored here: the error that led here is the one reported)."""
+        with contextlib.suppress(OSError):
+            self._file.close()
 
     # -- the frame path --------------------------------------------------------
     def _write(self, batch: FrameBatch | None, events: Sequence[PendingEvent]) -> None:

@@ -82,6 +82,7 @@ class SinkProcess:
         self._failure: str | None = None
         self._finished = False
         self._report: wire.SinkReport | None = None
+        self._early: wire.SinkReport | None = None  # the report of a worker that exited early
         self._lock = threading.Lock()
         self._sender = threading.Thread(target=self._send_all, name=f"sink:{self.path.name}",
                                         daemon=True)
@@ -125,8 +126,15 @@ class SinkProcess:
     @property
     def failure(self) -> str | None:
         """Why the worker cannot take more (it failed or exited), or None while it can."""
-        if self._failure is None and self._proc.poll() is not None and not self._finished:
-            self._failure = f"the recording worker exited early (code {self._proc.returncode})"
+        if self._early is None and not self._finished and self._proc.poll() is not None:
+            with self._lock:
+                if self._early is None:  # it has exited: its report (and stderr) are complete
+                    out = self._proc.stdout.read() if self._proc.stdout else b""
+                    err = self._proc.stderr.read() if self._proc.stderr else b""
+                    self._early = self._parse_report(out, err)
+                    # the worker's own reason first (a broken pipe is only its consequence)
+                    self._failure = self._early.error or self._failure or (
+                        f"the recording worker exited early (code {self._proc.returncode})")
         return self._failure
 
     @property
@@ -148,6 +156,14 @@ class SinkProcess:
                 self._outbox.put(wire.record(wire.FINISH))
                 self._outbox.put(None)
         self._sender.join()
+        if self._early is not None:  # exited before FINISH; its output was read then
+            with contextlib.suppress(OSError, ValueError):
+                if self._proc.stdin is not None:
+                    self._proc.stdin.close()
+            self._proc.wait()
+            self._report = wire.SinkReport(self._early.frames_written, self._early.stats,
+                                           self._failure or self._early.error)
+            raise RecordingError(self._report.error or "the recording worker exited early")
         try:
             out, err = self._proc.communicate(timeout=FINISH_TIMEOUT_S)
         except subprocess.TimeoutExpired:
@@ -193,7 +209,10 @@ class SinkProcess:
                     pipe.flush()
             except (BrokenPipeError, OSError, ValueError) as exc:
                 broken = True
-                self._failure = f"the recording worker stopped taking data ({exc})"
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    self._proc.wait(5.0)  # it is exiting: then its report says why
+                if self._proc.poll() is None or self.failure is None:
+                    self._failure = f"the recording worker stopped taking data ({exc})"
         # the pipe stays open: finish()'s communicate() flushes and closes it
 
     def _parse_report(self, out: bytes, err: bytes) -> wire.SinkReport:

@@ -229,6 +229,9 @@ class Recorder(can.Listener):
                 with self._io_lock:
                     self._process(*self._take_pending())
                     self._sink.flush_if_old()
+                    failure = self._sink.failure  # a worker process that died meanwhile
+                    if failure is not None:
+                        raise RecordingError(failure)
             except Exception as exc:
                 self._error = exc
                 with self._lock:

@@ -172,3 +172,27 @@ def test_an_unknown_worker_names_the_valid_ones(tmp_path: Path) -> None:
     with pytest.raises(RecordingError, match="expected a recorder worker"):
         Recorder(tmp_path / "x.mcap", worker="fork")
     assert RECORDER_WORKERS == ("thread", "process")
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="needs /dev/full (always full)")
+@pytest.mark.parametrize("worker", RECORDER_WORKERS)
+def test_a_full_disk_is_one_clear_recording_error(worker: str) -> None:
+    frames = list(telemetry_frames(CODEC, 300).frames)
+    try:
+        recorder = Recorder(Path("/dev/full"), worker=worker)
+    except RecordingError as exc:  # the thread worker writes the header at once
+        assert worker == "thread" and "No space left on device" in str(exc)
+        return
+    noticed: RecordingError | None = None
+    deadline = time.monotonic() + 10
+    while noticed is None and time.monotonic() < deadline:
+        recorder.on_messages_received(frames)
+        try:
+            recorder.event("tick", drive_time_us=0)
+        except RecordingError as exc:  # the writer thread saw the worker fail
+            noticed = exc
+        time.sleep(0.05)
+    assert noticed is not None, "the recorder never noticed the worker's failure"
+    assert "No space left on device" in str(noticed) and "/dev/full failed" in str(noticed)
+    with pytest.raises(RecordingError, match="No space left on device"):
+        recorder.finish()
