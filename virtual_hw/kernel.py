@@ -78,8 +78,13 @@ from virtual_hw.supervisor_records import (  # noqa: F401 (re-exported)
 )
 
 # -- global (both sides) state ---------------------------------------------------
-GLOBAL_STATES = ("force_sensor", "loops_enabled", "true_force")
-G_FORCE, G_ENABLED, G_TRUE_FORCE = range(3)
+# cos/sin of both load angles as carried along by the plant step (recomputed from the
+# angles at each position tick): kept across calls so that a block may start at any
+# step, not only at a tick, with the same values as one uncut block (a fresh cos/sin
+# of the angle differs from the carried one in the last bits).
+GLOBAL_STATES = ("force_sensor", "loops_enabled", "true_force", "cos_theta1", "sin_theta1",
+                 "cos_theta2", "sin_theta2")
+G_FORCE, G_ENABLED, G_TRUE_FORCE, G_COS1, G_SIN1, G_COS2, G_SIN2 = range(7)
 N_GLOBAL = len(GLOBAL_STATES)
 
 FAST_COLUMNS = ("force_n", "position1_rad", "position2_rad")
@@ -138,6 +143,8 @@ def run_block(plant: FloatArray, ctrl: FloatArray, glob: FloatArray, sp: FloatAr
     """Advance ``timing[T_N]`` steps from drive time ``timing[T_T0]``; return the fault
     bits the firmware found.
 
+    ``t0`` is any step time (a block need not start at a position tick); ``glob``
+    carries the cos/sin of the load angles from the previous call (GLOBAL_STATES).
     ``ref`` (N_REFERENCE, n) holds one column per position-loop time in
     [t0, t0 + n_steps dt); ``current_noise`` (n_steps, 2) and ``force_noise`` (one
     per fast sample) are standard normal draws; ``fast_out``/``slow_out`` (one row per
@@ -188,7 +195,7 @@ def run_block(plant: FloatArray, ctrl: FloatArray, glob: FloatArray, sp: FloatAr
                                   plant[0, X_WL], plant[0, X_THL], plant[0, X_U])
     i2, wm2, ph2, wl2, th2, u2 = (plant[1, X_I], plant[1, X_WM], plant[1, X_PHIM],
                                   plant[1, X_WL], plant[1, X_THL], plant[1, X_U])
-    c1, s1, c2, s2 = math.cos(th1), math.sin(th1), math.cos(th2), math.sin(th2)
+    c1, s1, c2, s2 = glob[G_COS1], glob[G_SIN1], glob[G_COS2], glob[G_SIN2]
     iint1, ucmd1 = ctrl[0, C_IINT], ctrl[0, C_UCMD]
     iint2, ucmd2 = ctrl[1, C_IINT], ctrl[1, C_UCMD]
     wint1, iref1 = ctrl[0, C_WINT], ctrl[0, C_IREF]
@@ -291,4 +298,5 @@ def run_block(plant: FloatArray, ctrl: FloatArray, glob: FloatArray, sp: FloatAr
     glob[G_FORCE] = force
     glob[G_ENABLED] = 1.0 if enabled else 0.0
     glob[G_TRUE_FORCE] = true_force
+    glob[G_COS1], glob[G_SIN1], glob[G_COS2], glob[G_SIN2] = c1, s1, c2, s2
     return faults

@@ -8,6 +8,21 @@ and both sides' plants over the whole block in one call. Faults the loops find
 at the end of the block in which they were found (the supervisor's rule), so the
 firmware reacts within one block (<= 100 ms at the node's block sizes, virtual_hw/node.py).
 
+Drive times that are not whole plant steps (a lockstep grant is "run until tick N"
+of any microsecond; simulation.step_us is 50 us nominal). **Rule**: the drive time
+(:attr:`VirtualDrive.time_us`, DriveStatus DriveTime) is exactly the requested
+``until_us``; the plant is integrated to the last whole step at or before it and
+the partial step is carried over to the next :meth:`VirtualDrive.advance`. Before
+``advance`` returns, the references of every position-loop tick *before* the drive
+time are planned -- a tick in the carried partial step (at most the last whole
+step itself) is planned after the block's faults are latched, exactly as it would
+be at the start of the next block -- and its reference column is handed to the
+kernel with the next block. So the supervisor never lags the drive time: a
+heartbeat, grant or command at drive time T is applied at T (its acknowledged
+applied time) and reaches the loops from the first position tick at or after T,
+whatever the cut points were. Step-aligned times carry nothing, and their
+telemetry is the same as before this rule (bit-identical).
+
 Noise comes from two numpy Generators spawned from ``seed`` (current sensor,
 force sensor), consumed in time order, so the telemetry depends only on the seed
 and on the commands and their drive times -- not on how time is cut into blocks.
@@ -32,6 +47,10 @@ from virtual_hw.interface import (
     TelemetryBlock,
 )
 from virtual_hw.kernel import (
+    G_COS1,
+    G_COS2,
+    G_SIN1,
+    G_SIN2,
     G_TRUE_FORCE,
     N_GLOBAL,
     N_REFERENCE,
@@ -92,6 +111,9 @@ class VirtualDrive(SupervisedDrive):
             self._ctrl[s, C_ENC] = quantise(self._plant[s, X_THL], quantum)
             self._ctrl[s, C_ENCCHK] = self._ctrl[s, C_ENC]
         self._glob = np.zeros(N_GLOBAL)
+        for g_cos, g_sin, side in ((G_COS1, G_SIN1, 0), (G_COS2, G_SIN2, 1)):
+            self._glob[g_cos] = math.cos(self._plant[side, X_THL])
+            self._glob[g_sin] = math.sin(self._plant[side, X_THL])
         current_seed, force_seed = np.random.SeedSequence(seed).spawn(2)
         self._current_rng = np.random.default_rng(current_seed)
         self._force_rng = np.random.default_rng(force_seed)
@@ -112,6 +134,9 @@ class VirtualDrive(SupervisedDrive):
         self._timing[T_STUCK_FROM] = round(d.stuck_encoder_from_s * 1e6)
         self._time_us = 0  # drive time (last until_us)
         self._sim_us = 0  # time the plant is integrated to (a multiple of the step)
+        self._next_tick_us = 0  # first position-loop tick not planned yet
+        # reference columns of the ticks planned in [_sim_us, _time_us) (the partial step)
+        self._carried_ref = np.empty((N_REFERENCE, 0))
 
     @classmethod
     def from_file(cls, path: str | Path | None = None, overrides: Sequence[str] = (), *,
@@ -170,8 +195,8 @@ class VirtualDrive(SupervisedDrive):
         t_end = max(t0, (until_us // dt) * dt)
         n_steps = (t_end - t0) // dt
         period = self._position_period_us
-        first_tick = -(-t0 // period) * period
-        n_ticks = max(0, -(-(t_end - first_tick) // period))  # ticks in [t0, t_end)
+        first_tick = self._next_tick_us  # == the first tick >= t0 unless some are carried
+        n_ticks = max(0, -(-(t_end - first_tick) // period))  # new ticks in [.., t_end)
         status_times = _grid(previous, until_us, STATUS_PERIOD_US)
         n_planned = int(np.count_nonzero(status_times <= t_end))
         planned_status = status_times[:n_planned]
@@ -191,6 +216,11 @@ class VirtualDrive(SupervisedDrive):
         self._supervisor.plan_into(plan_times, ref, plan_state, plan_bits)
         if n_plan > n_ticks + 1:  # status times between the ticks: keep the ticks' columns
             ref = ref[:, np.searchsorted(plan_times, first_tick + period * np.arange(n_ticks))]
+        self._next_tick_us = first_tick + n_ticks * period
+        carried = self._carried_ref
+        if n_steps and carried.shape[1]:  # the carried ticks are < t_end: run them now
+            ref = np.concatenate((carried, ref), axis=1)
+            self._carried_ref = np.empty((N_REFERENCE, 0))
         fast_times = _grid(t0, t_end, FAST_PERIOD_US)
         slow_times = _grid(t0, t_end, SLOW_PERIOD_US)
         fast = np.empty((3, fast_times.shape[0]))
@@ -223,7 +253,21 @@ class VirtualDrive(SupervisedDrive):
         if n_planned < n_status:
             state[n_planned:] = int(self._supervisor.state)
             bits[n_planned:] = self._supervisor.fault_bits
+        if self._next_tick_us < until_us:  # a partial step: plan its tick (module docstring)
+            self._plan_carried_ticks(until_us)
         return self._telemetry(fast_times, fast, slow_times, slow, status_times, state, bits)
+
+    def _plan_carried_ticks(self, until_us: int) -> None:
+        """Plan the ticks in [next unplanned tick, ``until_us``) -- the partial step the
+        plant has not run yet -- and keep their columns for the next kernel call."""
+        times = np.arange(self._next_tick_us, until_us, self._position_period_us,
+                          dtype=np.int64)
+        n = times.shape[0]
+        ref = np.empty((N_REFERENCE, n))
+        self._supervisor.plan_into(times, ref, np.empty(n, dtype=np.int64),
+                                   np.empty(n, dtype=np.int64))
+        self._carried_ref = np.concatenate((self._carried_ref, ref), axis=1)
+        self._next_tick_us = int(times[-1]) + self._position_period_us
 
     def _telemetry(self, fast_times: IntArray, fast: npt.NDArray[np.float64],
                    slow_times: IntArray, slow: npt.NDArray[np.float64],

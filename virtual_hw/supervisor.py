@@ -59,11 +59,14 @@ multiplies f*, ``phase_offset_deg`` adds to phi*. The scorer's rule above
 describes the nominal firmware; a defective build deviates from it on purpose.
 Faults found by the loops are reported with :meth:`Supervisor.fault` at the end
 of the block in which they were detected.
+
+The modes and the closed forms of the references within one mode (the per-segment
+formulas and the filling of the reference matrix) are in
+virtual_hw.supervisor_segments; this module holds the transitions and events.
 """
 
 from __future__ import annotations
 
-import enum
 import math
 
 import numpy as np
@@ -96,26 +99,10 @@ from virtual_hw.supervisor_records import (
     SupervisorConfig,
     reference_phase_rad,
 )
+from virtual_hw.supervisor_segments import LOCKED_MODES, Mode, SegmentReferences
 
 
-class _Mode(enum.Enum):
-    IDLE = "idle"  # at rest, loops off (DISABLED or FAULT)
-    SPEED_UP = "speed_up"  # dwell, then speed ramp at e* = pi/2
-    FORCE_IN = "force_in"  # at w*, e* falling to its commanded value
-    RUN = "run"  # at w*, e* as commanded
-    FORCE_OUT = "force_out"  # at w*, e* rising to pi/2
-    SPEED_DOWN = "speed_down"  # speed falling to 0, e* = pi/2
-
-
-_LOCKED = (_Mode.SPEED_UP, _Mode.FORCE_IN, _Mode.RUN, _Mode.FORCE_OUT)
-_STATE_OF_MODE = {
-    _Mode.IDLE: DriveState.DISABLED, _Mode.SPEED_UP: DriveState.SPIN_UP,
-    _Mode.FORCE_IN: DriveState.SPIN_UP, _Mode.RUN: DriveState.RUNNING,
-    _Mode.FORCE_OUT: DriveState.STOPPING, _Mode.SPEED_DOWN: DriveState.STOPPING,
-}
-
-
-class Supervisor:
+class Supervisor(SegmentReferences):
     """State machine, command validation, watchdog and reference generation."""
 
     def __init__(
@@ -130,7 +117,7 @@ class Supervisor:
         self._identity = identity
         self._strategy = Strategy(strategy)
         self._time = 0
-        self._mode = _Mode.IDLE
+        self._mode = Mode.IDLE
         self._t0 = 0  # start of the current mode (or of its speed ramp)
         self._w0 = 0.0  # speed at the start of a ramp
         self._e0 = HALF_PI  # e* at the start of FORCE_OUT
@@ -180,7 +167,7 @@ class Supervisor:
 
     @property
     def enabled(self) -> bool:
-        return self._mode is not _Mode.IDLE
+        return self._mode is not Mode.IDLE
 
     # -- commands ----------------------------------------------------------
     def command_force(
@@ -194,7 +181,7 @@ class Supervisor:
         theta_before = self._mean_angle_now(now_us)
         amp_now = float(self._amplitude(np.array([now_us], dtype=np.int64))[0])
         w_now = 0.0
-        if self._mode is _Mode.SPEED_UP:
+        if self._mode is Mode.SPEED_UP:
             w_now = float(self._speed_up_speed(np.array([now_us], dtype=np.int64))[0])
         self._psi_anchor = self._psi_at(now_us)
         self._psi_t = now_us
@@ -202,14 +189,14 @@ class Supervisor:
         self._amp0, self._amp_t = amp_now, now_us
         self._set_point = ForceSetPoint(float(amplitude_n), float(frequency_hz), float(phase_deg))
         self.applied_frequencies.append((now_us, float(frequency_hz)))
-        if self._mode is _Mode.SPEED_UP:
+        if self._mode is Mode.SPEED_UP:
             if now_us >= self._t0:  # ramping: re-anchor at the current speed
                 self._t0, self._w0 = now_us, w_now
                 if w_now >= self._omega:
-                    self._enter(_Mode.FORCE_IN, now_us)
+                    self._enter(Mode.FORCE_IN, now_us)
             else:  # still in the dwell: recompute it from the held angle
                 self._start_spin_up(now_us)
-        if self._mode in _LOCKED:
+        if self._mode in LOCKED_MODES:
             self._rewrap(now_us, theta_before)
         return CommandOutcome(CommandResult.APPLIED, now_us)
 
@@ -307,18 +294,18 @@ class Supervisor:
                 return CommandResult.UNKNOWN_STRATEGY
             if self._faulted:
                 return CommandResult.FAULTED
-            if mode is not _Mode.IDLE:
+            if mode is not Mode.IDLE:
                 return CommandResult.NOT_ALLOWED_IN_STATE
             self._strategy = chosen
             return CommandResult.APPLIED
         if req is ControlRequest.ENABLE:
             if self._faulted:
                 return CommandResult.FAULTED
-            if mode is _Mode.IDLE:
+            if mode is Mode.IDLE:
                 self._armed_since = now
                 self._start_spin_up(now)
                 return CommandResult.APPLIED
-            if mode in (_Mode.SPEED_UP, _Mode.FORCE_IN, _Mode.RUN):
+            if mode in (Mode.SPEED_UP, Mode.FORCE_IN, Mode.RUN):
                 return CommandResult.APPLIED  # already enabled
             return CommandResult.NOT_ALLOWED_IN_STATE
         # DISABLE: harmless when already stopping, stopped or faulted.
@@ -333,14 +320,14 @@ class Supervisor:
     def _wind_down(self, now: int) -> None:
         """Start ramping the force out (or the speed down) from the current mode at ``now``."""
         t = np.array([now], dtype=np.int64)
-        if self._mode is _Mode.SPEED_UP:
+        if self._mode is Mode.SPEED_UP:
             theta = self._mean_angle_now(now)
             w = float(self._speed_up_speed(t)[0])
-            self._enter(_Mode.SPEED_DOWN, now)
+            self._enter(Mode.SPEED_DOWN, now)
             self._theta0, self._w0 = theta, w
-        elif self._mode in (_Mode.FORCE_IN, _Mode.RUN):
+        elif self._mode in (Mode.FORCE_IN, Mode.RUN):
             e = float(self._half_difference(t)[0])
-            self._enter(_Mode.FORCE_OUT, now)
+            self._enter(Mode.FORCE_OUT, now)
             self._e0 = e
 
     def _start_spin_up(self, now: int) -> None:
@@ -350,15 +337,11 @@ class Supervisor:
         raw_at_now = self._psi_at(now) + self._phi() + lead
         dwell_rad = (self._theta0 - raw_at_now) % TWO_PI
         dwell_us = round(dwell_rad / self._omega / US)
-        self._mode = _Mode.SPEED_UP
+        self._mode = Mode.SPEED_UP
         self._t0 = now + dwell_us
         self._w0 = 0.0
         raw_at_start = self._psi_at(self._t0) + self._phi() + lead
         self._turns = TWO_PI * round((raw_at_start - self._theta0) / TWO_PI)
-
-    def _enter(self, mode: _Mode, t: int) -> None:
-        self._mode = mode
-        self._t0 = t
 
     def _rewrap(self, now: int, theta_before: float) -> None:
         """Choose the whole turns so the mean reference moves by at most half a turn."""
@@ -379,237 +362,47 @@ class Supervisor:
             if event is None or event > now:
                 break
             self._handle_event(event)
-        if self._mode is _Mode.FORCE_IN:
+        if self._mode is Mode.FORCE_IN:
             t = np.array([now], dtype=np.int64)
             if self._force_in_line(t)[0] <= self._target_half_difference(t)[0]:
-                self._enter(_Mode.RUN, now)
+                self._enter(Mode.RUN, now)
         self._time = now
 
     def _next_event_time(self) -> int | None:
         cfg = self.config
         mode = self._mode
         candidates: list[int] = []
-        if mode in (_Mode.SPEED_UP, _Mode.FORCE_IN, _Mode.RUN) and not self._faulted:
+        if mode in (Mode.SPEED_UP, Mode.FORCE_IN, Mode.RUN) and not self._faulted:
             start = max(self._last_heartbeat, self._armed_since)
             candidates.append(start + cfg.watchdog_timeout_us)
-        if mode is _Mode.SPEED_UP:
+        if mode is Mode.SPEED_UP:
             ramp = max(self._omega - self._w0, 0.0) / cfg.spin_up_acceleration_rad_s2
             candidates.append(self._t0 + math.ceil(ramp / US))
-        elif mode is _Mode.FORCE_OUT:
+        elif mode is Mode.FORCE_OUT:
             ramp = max(HALF_PI - self._e0, 0.0) / cfg.force_ramp_rate_rad_s
             candidates.append(self._t0 + math.ceil(ramp / US))
-        elif mode is _Mode.SPEED_DOWN:
+        elif mode is Mode.SPEED_DOWN:
             candidates.append(self._t0 + math.ceil(self._w0 / cfg.stop_deceleration_rad_s2 / US))
         return min(candidates) if candidates else None
 
     def _handle_event(self, t: int) -> None:
         cfg = self.config
         mode = self._mode
-        if (mode in (_Mode.SPEED_UP, _Mode.FORCE_IN, _Mode.RUN) and not self._faulted
+        if (mode in (Mode.SPEED_UP, Mode.FORCE_IN, Mode.RUN) and not self._faulted
                 and t >= max(self._last_heartbeat, self._armed_since) + cfg.watchdog_timeout_us):
             self._trip(t, int(FaultBit.WATCHDOG))
-        elif mode is _Mode.SPEED_UP:
-            self._enter(_Mode.FORCE_IN, t)
-        elif mode is _Mode.FORCE_OUT:
+        elif mode is Mode.SPEED_UP:
+            self._enter(Mode.FORCE_IN, t)
+        elif mode is Mode.FORCE_OUT:
             theta = self._mean_angle_now(t)
-            self._enter(_Mode.SPEED_DOWN, t)
+            self._enter(Mode.SPEED_DOWN, t)
             self._theta0, self._w0 = theta, self._omega
-        elif mode is _Mode.SPEED_DOWN:
+        elif mode is Mode.SPEED_DOWN:
             self._theta0 = self._mean_angle_now(t)
-            self._enter(_Mode.IDLE, t)
+            self._enter(Mode.IDLE, t)
             self._w0 = 0.0
         self._time = max(self._time, t)
 
-    # -- internals: closed forms over a segment ----------------------------
-    def _state_of(self, mode: _Mode) -> DriveState:
-        if self._faulted:
-            return DriveState.FAULT
-        return _STATE_OF_MODE[mode]
-
-    def _phi(self) -> float:
-        return math.radians(self._set_point.phase_deg + self.config.phase_offset_deg)
-
-    def _psi_at(self, t: int) -> float:
-        return self._psi_anchor + self._omega * ((t - self._psi_t) * US)
-
-    def _psi(self, t: IntArray) -> FloatArray:
-        return np.asarray(self._psi_anchor + self._omega * ((t - self._psi_t) * US), dtype=float)
-
-    def _amplitude(self, t: IntArray) -> FloatArray:
-        target = self._set_point.amplitude_n
-        slew = self.config.amplitude_slew_n_per_s
-        if slew is None or self._amp0 == target:
-            return np.full(t.shape, target)
-        step = np.minimum((t - self._amp_t) * US * slew, abs(target - self._amp0))
-        result: FloatArray = self._amp0 + math.copysign(1.0, target - self._amp0) * step
-        return result
-
-    def _amplitude_rate(self, t: IntArray) -> FloatArray:
-        target = self._set_point.amplitude_n
-        slew = self.config.amplitude_slew_n_per_s
-        if slew is None or self._amp0 == target:
-            return np.zeros(t.shape)
-        moving = (t - self._amp_t) * US * slew < abs(target - self._amp0)
-        return np.where(moving, math.copysign(slew, target - self._amp0), 0.0)
-
-    def _force_capacity(self) -> float:
-        return 4.0 * self.config.eccentric_moment_kg_m * self._omega * self._omega
-
-    def _target_half_difference(self, t: IntArray) -> FloatArray:
-        """Eq. (6) with the effective amplitude."""
-        ratio = np.clip(self._amplitude(t) / self._force_capacity(), 0.0, 1.0)
-        return np.arccos(ratio)
-
-    def _target_half_difference_rate(self, t: IntArray) -> FloatArray:
-        ratio = np.clip(self._amplitude(t) / self._force_capacity(), 0.0, 1.0)
-        denom = np.sqrt(np.maximum(1.0 - ratio * ratio, 1e-12))
-        result: FloatArray = np.where(
-            ratio < 1.0, -self._amplitude_rate(t) / self._force_capacity() / denom, 0.0
-        )
-        return result
-
-    def _force_in_line(self, t: IntArray) -> FloatArray:
-        rate = self.config.force_ramp_rate_rad_s
-        return np.asarray(HALF_PI - rate * ((t - self._t0) * US), dtype=float)
-
-    def _speed_up_speed(self, t: IntArray) -> FloatArray:
-        a = self.config.spin_up_acceleration_rad_s2
-        tau = np.maximum(t - self._t0, 0) * US
-        result: FloatArray = np.minimum(self._w0 + a * tau, self._omega)
-        return result
-
-    def _half_difference(self, t: IntArray) -> FloatArray:
-        mode = self._mode
-        if mode is _Mode.FORCE_IN:
-            return np.maximum(self._force_in_line(t), self._target_half_difference(t))
-        if mode is _Mode.RUN:
-            return self._target_half_difference(t)
-        if mode is _Mode.FORCE_OUT:
-            rate = self.config.force_ramp_rate_rad_s
-            return np.minimum(self._e0 + rate * ((t - self._t0) * US), HALF_PI)
-        return np.full(t.shape, HALF_PI)
-
-    def _mean_angle(self, t: IntArray) -> FloatArray:
-        mode = self._mode
-        if mode is _Mode.IDLE:
-            return np.full(t.shape, self._theta0)
-        if mode is _Mode.SPEED_DOWN:
-            d = self.config.stop_deceleration_rad_s2
-            tau = np.minimum((t - self._t0) * US, self._w0 / d)
-            result: FloatArray = self._theta0 + self._w0 * tau - 0.5 * d * tau * tau
-            return result
-        locked: FloatArray = self._psi(t) + self._phi() - self._turns
-        if mode is _Mode.SPEED_UP:
-            a = self.config.spin_up_acceleration_rad_s2
-            lead = (self._omega - self._speed_up_speed(t)) ** 2 / (2.0 * a)
-            dwelling = t < self._t0
-            at_start = self._psi_at(self._t0) + self._phi() - self._turns + self._lead_at_t0()
-            return np.where(dwelling, at_start, locked + lead)
-        return locked
-
-    def _lead_at_t0(self) -> float:
-        a = self.config.spin_up_acceleration_rad_s2
-        return (self._omega - self._w0) ** 2 / (2.0 * a)
-
-    def _mean_angle_now(self, t: int) -> float:
-        return float(self._mean_angle(np.array([t], dtype=np.int64))[0])
-
-    def _speed(self, t: IntArray) -> FloatArray:
-        mode = self._mode
-        if mode is _Mode.IDLE:
-            return np.zeros(t.shape)
-        if mode is _Mode.SPEED_UP:
-            return self._speed_up_speed(t)
-        if mode is _Mode.SPEED_DOWN:
-            d = self.config.stop_deceleration_rad_s2
-            return np.maximum(self._w0 - d * ((t - self._t0) * US), 0.0)
-        return np.full(t.shape, self._omega)
-
-    def _half_difference_rate(self, t: IntArray) -> FloatArray:
-        mode = self._mode
-        rate = self.config.force_ramp_rate_rad_s
-        if mode is _Mode.FORCE_IN:
-            on_line = self._force_in_line(t) > self._target_half_difference(t)
-            return np.where(on_line, -rate, self._target_half_difference_rate(t))
-        if mode is _Mode.RUN:
-            return self._target_half_difference_rate(t)
-        if mode is _Mode.FORCE_OUT:
-            return np.where(self._half_difference(t) < HALF_PI, rate, 0.0)
-        return np.zeros(t.shape)
-
-    def _fill(self, times: IntArray, start: int, stop: int, rows: FloatArray,
-              state: IntArray, bits: IntArray) -> None:
-        """Fill columns [start, stop) (all before the next event) for the current mode."""
-        mode = self._mode
-        t = times[start:stop]
-        if mode is _Mode.FORCE_IN:
-            reached = self._force_in_line(t) <= self._target_half_difference(t)
-            if reached.any():
-                k = int(np.argmax(reached))
-                if k:
-                    self._fill(times, start, start + k, rows, state, bits)
-                self._enter(_Mode.RUN, int(t[k]))
-                self._fill(times, start + k, stop, rows, state, bits)
-                return
-        state[start:stop] = int(_STATE_OF_MODE[mode] if not self._faulted else DriveState.FAULT)
-        bits[start:stop] = self._fault_bits
-        rows[R_ENABLED, start:stop] = 0.0 if mode is _Mode.IDLE else 1.0
-        if self.constant_segment_shortcut and self._fill_constant(t, mode, rows[:, start:stop]):
-            return
-        rows[R_THETA, start:stop] = self._mean_angle(t)
-        rows[R_E, start:stop] = self._half_difference(t)
-        rows[R_DE, start:stop] = self._half_difference_rate(t)
-        rows[R_W, start:stop] = self._speed(t)
-
-    def _locked_angle_into(self, t: IntArray, out: FloatArray) -> None:
-        """The locked mean angle of :meth:`_mean_angle` (psi* + phi* - turns), in place:
-        the same operations in the same order."""
-        np.subtract(t, self._psi_t, out=out, casting="unsafe")
-        out *= US
-        out *= self._omega
-        out += self._psi_anchor
-        out += self._phi()
-        out -= self._turns
-
-    def _fill_constant(self, t: IntArray, mode: _Mode, rows: FloatArray) -> bool:
-        """Shortcut of :meth:`_fill` for the segments whose references, but the mean
-        angle (and the speed while spinning up), are constant: at rest, spinning up,
-        running at a settled amplitude. Each constant is evaluated once and each
-        varying row with the same numpy operations as the elementwise path, so the
-        values are bit-identical to it. Returns False where it does not apply."""
-        if mode is _Mode.IDLE:
-            rows[R_THETA] = self._theta0
-            rows[R_E] = HALF_PI
-            rows[R_DE] = 0.0
-            rows[R_W] = 0.0
-            return True
-        if mode is _Mode.SPEED_UP:  # the ramp's speed evaluated once, e* = pi/2
-            speed = self._speed_up_speed(t)
-            theta = rows[R_THETA]
-            self._locked_angle_into(t, theta)
-            theta += (self._omega - speed) ** 2 / (2.0 * self.config.spin_up_acceleration_rad_s2)
-            if t.shape[0] and t[0] < self._t0:  # dwelling samples: as in _mean_angle
-                at_start = (self._psi_at(self._t0) + self._phi() - self._turns
-                            + self._lead_at_t0())
-                rows[R_THETA] = np.where(t < self._t0, at_start, theta)
-            rows[R_E] = HALF_PI
-            rows[R_DE] = 0.0
-            rows[R_W] = speed
-            return True
-        if mode is not _Mode.RUN:
-            return False
-        target = self._set_point.amplitude_n
-        if not (self.config.amplitude_slew_n_per_s is None or self._amp0 == target):
-            return False
-        self._locked_angle_into(t, rows[R_THETA])
-        # Eq. (6) at the constant amplitude (_target_half_difference), its rate
-        # (_target_half_difference_rate with a zero amplitude rate: -0.0 unless saturated).
-        capacity = self._force_capacity()
-        ratio = min(max(target / capacity, 0.0), 1.0)
-        rows[R_E] = np.arccos(np.float64(ratio))
-        rows[R_DE] = -0.0 if ratio < 1.0 else 0.0
-        rows[R_W] = self._omega
-        return True
 
 __all__ = [
     "ForceSetPoint",
