@@ -8,7 +8,9 @@ clock, once with the realtime clock, each writing its recording and a JSON run
 record into a temporary directory. Prints, per clock, the wall time of the whole
 run (drive + record + score + JSON report) and of the drive phase alone (first to
 last message of the recording, host time), the drive time covered, and the speed-up
-lockstep / realtime. The drive phase is what the clock changes; scoring costs the
+lockstep / realtime, as drive seconds per wall second of the drive phase (so a run that
+stopped early, e.g. on a watchdog fault of an overloaded machine, still compares per
+second; the benchmark then says so). The drive phase is what the clock changes; scoring costs the
 same in both. Target (issue 6): lockstep at least 20 times faster than realtime.
 
 A short lockstep warm-up run first compiles the numba kernels so their one-time cost
@@ -47,6 +49,11 @@ class Timing:
     drive_time_s: float
     outcome: str
     problems: tuple[str, ...] = ()
+
+    @property
+    def pace(self) -> float:
+        """Drive seconds per wall second of the drive phase (1 for realtime)."""
+        return self.drive_time_s / self.drive_phase_s if self.drive_phase_s else 0.0
 
 
 def timed_campaign(clock: str, procedures: tuple[str, ...], strategy: Strategy,
@@ -113,34 +120,39 @@ def main() -> None:
         real = timed_campaign("realtime", procedures, strategy, root / "realtime", worker)
         locks += lockstep_runs(range(before, args.repeat))
     lock = median_run(locks)
-    fastest = min(t.drive_phase_s for t in locks)
-    slowest = max(t.drive_phase_s for t in locks)
     print(f"campaign: {', '.join(procedures) or 'full Table 4 campaign'} "
           f"({strategy.label}, embedded virtual actuator, recorder worker: {worker})")
-    print(f"{'clock':<9} {'wall s':>8} {'drive phase s':>14} {'drive time s':>13}  verdict")
+    print(f"{'clock':<9} {'wall s':>8} {'drive phase s':>14} {'drive time s':>13}  "
+          f"{'x realtime':>10}  verdict")
     for t in (*locks, real):
-        print(f"{t.clock:<9} {t.wall_s:8.2f} {t.drive_phase_s:14.2f} {t.drive_time_s:13.2f}"
-              f"  {t.outcome}")
-    phase_ratio = real.drive_phase_s / lock.drive_phase_s if lock.drive_phase_s else float("inf")
+        print(f"{t.clock:<9} {t.wall_s:8.2f} {t.drive_phase_s:14.2f} {t.drive_time_s:13.2f}  "
+              f"{t.pace:10.2f}  {t.outcome}")
+    # drive seconds per wall second, so a run that stopped early still compares fairly
+    ratio = lock.pace / real.pace if real.pace else float("inf")
+    slowest = min(t.pace for t in locks) / real.pace if real.pace else float("inf")
+    fastest = max(t.pace for t in locks) / real.pace if real.pace else float("inf")
     wall_ratio = real.wall_s / lock.wall_s if lock.wall_s else float("inf")
-    verdict = "met" if phase_ratio >= TARGET_SPEED_UP else "NOT met"
+    verdict = "met" if ratio >= TARGET_SPEED_UP else "NOT met"
     print(f"speed-up lockstep vs realtime (median of {len(locks)} lockstep runs): drive phase "
-          f"{phase_ratio:.1f}x (slowest run {real.drive_phase_s / slowest:.1f}x, fastest "
-          f"{real.drive_phase_s / fastest:.1f}x), whole run (incl. scoring) {wall_ratio:.1f}x "
-          f"(target >= {TARGET_SPEED_UP:g}x: {verdict})")
+          f"{ratio:.1f}x (slowest run {slowest:.1f}x, fastest {fastest:.1f}x), whole run "
+          f"(incl. scoring) {wall_ratio:.1f}x (target >= {TARGET_SPEED_UP:g}x: {verdict})")
     for t in (lock, real):
         for problem in t.problems:
             print(f"  {t.clock}: {problem}")
+    if real.drive_time_s < 0.99 * lock.drive_time_s:
+        print(f"WARNING: the realtime run covered {real.drive_time_s:.2f} s of drive time of "
+              f"{lock.drive_time_s:.2f} s (it stopped early); the speed-up is per drive second "
+              f"and the whole-run ratio is not comparable")
     outcomes = {t.outcome for t in (*locks, real)}
     if len(outcomes) > 1:
         print(f"WARNING: verdicts differ between runs: {sorted(outcomes)}")
 
 
 def median_run(runs: list[Timing]) -> Timing:
-    """The run with the median drive phase (the lower middle one for an even count)."""
-    ordered = sorted(runs, key=lambda t: t.drive_phase_s)
-    median = statistics.median_low([t.drive_phase_s for t in ordered])
-    return next(t for t in ordered if t.drive_phase_s == median)
+    """The run with the median pace (the lower middle one for an even count)."""
+    ordered = sorted(runs, key=lambda t: t.pace)
+    median = statistics.median_low([t.pace for t in ordered])
+    return next(t for t in ordered if t.pace == median)
 
 
 if __name__ == "__main__":
