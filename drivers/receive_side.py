@@ -108,20 +108,21 @@ class ReceiveSide:
     # -- frames in ---------------------------------------------------------------
     def on_messages(self, msgs: list[can.Message]) -> None:
         """Handle received frames, in order (the notifier thread)."""
+        # under listener_lock, as dispatch(): a listener is never called from two threads at
+        # once, and none gets frames after remove_listener() has returned
         with self.listener_lock:
-            listeners = tuple(self.listeners)
-        for listener in listeners:
-            try:
-                if isinstance(listener, BurstListener):  # optional: a burst in one call
-                    listener.on_messages_received(msgs)
-                    continue
-                for msg in msgs:
-                    try:
-                        listener.on_message_received(msg)
-                    except Exception:  # a broken listener must not stop the bench
-                        log.exception("listener %r failed", listener)
-            except Exception:
-                log.exception("listener %r failed", listener)
+            for listener in self.listeners:
+                try:
+                    if isinstance(listener, BurstListener):  # optional: a burst in one call
+                        listener.on_messages_received(msgs)
+                        continue
+                    for msg in msgs:
+                        try:
+                            listener.on_message_received(msg)
+                        except Exception:  # a broken listener must not stop the bench
+                            log.exception("listener %r failed", listener)
+                except Exception:
+                    log.exception("listener %r failed", listener)
         now = time.monotonic()
         streams = self._streams
         add = self.batch.add

@@ -26,6 +26,7 @@ big-endian signals) get no fast codec at all (:meth:`ScalarMessageCodec.build`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -90,7 +91,7 @@ class ScalarMessageCodec:
             return None
         return cls(str(message.name), int(message.frame_id), int(message.length), tuple(signals))
 
-    def encode(self, signals: Any, counter: int) -> bytes | None:
+    def encode(self, signals: Mapping[str, float], counter: int) -> bytes | None:
         """Frame data with counter and CRC, or ``None``: take the cantools path instead.
 
         Signals not given are 0 (as :meth:`drivers.codec.Codec.encode` fills them);

@@ -35,7 +35,7 @@ from __future__ import annotations
 import collections
 import threading
 import time
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import can
 from can.typechecking import AutoDetectedConfig, Channel
@@ -110,6 +110,14 @@ def _flat_copy(msg: can.Message, timestamp: float, channel: Channel, is_rx: bool
         data=bytes(msg.data), is_fd=msg.is_fd, is_rx=is_rx, bitrate_switch=msg.bitrate_switch,
         error_state_indicator=msg.error_state_indicator,
     )
+
+
+@runtime_checkable
+class BatchSendingBus(Protocol):
+    """A bus that sends many frames in one call (:meth:`InProcessBus.send_batch`); the
+    virtual actuator's node uses it when its bus has it, ``send`` one by one otherwise."""
+
+    def send_batch(self, msgs: list[can.Message]) -> None: ...
 
 
 class InProcessBus(can.BusABC):
@@ -211,4 +219,4 @@ class InProcessBus(can.BusABC):
         return [{"interface": INTERFACE_NAME, "channel": channel} for channel in channels]
 
 
-__all__ = ["DEFAULT_CHANNEL", "INTERFACE_NAME", "InProcessBus", "open_endpoints"]
+__all__ = ["DEFAULT_CHANNEL", "INTERFACE_NAME", "BatchSendingBus", "InProcessBus", "open_endpoints"]

@@ -42,6 +42,7 @@ from drivers.codec import Codec, ReceivedFrame, Receiver, SignalLayout
 from drivers.drive_time import extend_u32
 from drivers.protocol import PROTOCOL_VERSION, CommandKind, CommandResult
 from virtual_hw.errors import VirtualHwError
+from virtual_hw.inprocess_bus import BatchSendingBus
 from virtual_hw.interface import (
     CommandOutcome,
     DriveModel,
@@ -401,10 +402,9 @@ class VirtualActuatorNode:
         msgs = [message(0.0, ids[which], False, False, False, None, len(data), data, False, False)
                 for which, data in frames]
         counts = [0] * len(names)
-        send_batch = getattr(self.bus, "send_batch", None)  # the in-process bus has one
-        if send_batch is not None:
+        if isinstance(self.bus, BatchSendingBus):  # the in-process bus
             try:
-                send_batch(msgs)
+                self.bus.send_batch(msgs)
             except can.CanError:
                 pass  # sent one by one below: each failure counted and logged as before
             else:

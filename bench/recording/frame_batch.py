@@ -168,15 +168,18 @@ def empty_frame_batch() -> FrameBatch:
 def frame_batch_from_messages(msgs: Sequence[can.Message]) -> FrameBatch:
     """The frames of ``msgs`` (python-can messages) as a :class:`FrameBatch`.
 
-    Log time is ``int(timestamp * 1e9)``, or the current time for frames without
-    a timestamp (0), as the recorder always did.
+    Log time is ``int(timestamp * 1e9)``, or the current time for frames without a
+    usable timestamp (0 as the recorder always did, and negative or non-finite ones).
     """
     n = len(msgs)
     if n == 0:
         return empty_frame_batch()
     stamps = np.fromiter(map(_GET_TIMESTAMP, msgs), np.float64, n)
+    # no usable host time (0, negative, NaN, inf): the time it is recorded, as for 0 before
+    unstamped = ~(np.isfinite(stamps) & (stamps > 0))
+    if unstamped.any():
+        stamps[unstamped] = 0.0
     log_ns = (stamps * 1e9).astype(np.int64)  # truncates like int()
-    unstamped = stamps == 0
     if unstamped.any():
         log_ns[unstamped] = time.time_ns()
     frame_id = np.fromiter(map(_GET_ID, msgs), np.uint32, n)

@@ -255,6 +255,10 @@ class BatchDecoder:
                 delta = (times_all[low] - refs) % modulo
                 drive_us[low] = refs + np.where(delta >= modulo // 2, delta - modulo, delta)
                 known[low] = True
+        before_zero = known & (drive_us < 0)  # placed before drive time 0 (a frame out of
+        if before_zero.any():  # order ahead of the first full time): no drive time, kept
+            known[before_zero] = False
+            drive_us[before_zero] = 0
         return drive_us, known
 
 

@@ -12,12 +12,17 @@ campaign they were the largest single cost under the bench's GIL. What stays her
 :func:`bench.recording.frame_batch.frame_batch_from_messages` (in the recorder) and
 writing bytes to a pipe.
 
-Every call returns at once: a sender thread writes the records to the pipe, so a slow
-start of the worker (its imports take a few tenths of a second) never blocks the
-caller. The worker runs in a session of its own, so a Ctrl-C at the terminal reaches
-only the bench, which ends the recording itself. If the bench's process dies, the
-worker sees the end of its input and finishes the file with everything it received
-(so a killed bench leaves a complete file, up to the frames not yet handed over).
+Calls return at once: a sender thread writes the records to the pipe, so a slow start
+of the worker (its imports take a few tenths of a second) does not block the caller.
+Only a worker that falls :data:`MAX_QUEUED_RECORDS` records behind makes callers wait
+(back-pressure, so the bench's memory stays bounded), and :meth:`SinkProcess.finish`
+waits at most :data:`FINISH_TIMEOUT_S` before it kills a worker that stopped.
+
+The worker runs in a session of its own (a process group of its own on Windows), so a
+Ctrl-C at the terminal reaches only the bench, which ends the recording itself. If the
+bench's process dies, the worker sees the end of its input and finishes the file with
+everything it received (so a killed bench leaves a complete file, up to the frames not
+yet handed over); SIGTERM to the worker does the same.
 A worker that fails (disk full, killed) is reported by :attr:`failure` at once and by
 :meth:`finish` as a :class:`~bench.errors.RecordingError`.
 """
@@ -29,10 +34,12 @@ import os
 import queue
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+from typing import Any
 
 import bench
 from bench.errors import RecordingError
@@ -43,6 +50,11 @@ from drivers.e2e import FrameStats
 
 WORKER_MODULE = "bench.recording.sink_worker"
 FINISH_TIMEOUT_S = 120.0  # the worker compresses and indexes the last chunk; generous
+# Records waiting for the pipe (a frames record is one writer-thread batch, at most a few
+# thousand frames, ~100 kB): when the worker falls this far behind, callers wait for it
+# (back-pressure) instead of the bench's memory growing without bound.
+MAX_QUEUED_RECORDS = 256
+_PUT_POLL_S = 0.2  # a waiting caller looks at the worker's health this often
 _STDERR_TAIL = 2000  # characters of the worker's stderr quoted when it fails
 
 
@@ -70,15 +82,25 @@ class SinkProcess:
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
             p for p in (_project_root(), env.get("PYTHONPATH", "")) if p)
+        # stderr to a file, read only if the worker fails: a pipe nobody reads could fill up
+        self._stderr = tempfile.TemporaryFile()  # noqa: SIM115 (closed in finish)
+        # a Ctrl-C at the terminal must reach only the bench: a session of its own (POSIX),
+        # a process group of its own (Windows, where Ctrl-C is then not delivered to it)
+        isolation: dict[str, Any]
+        if sys.platform == "win32":
+            isolation = {"creationflags": subprocess.CREATE_NEW_PROCESS_GROUP}
+        else:
+            isolation = {"start_new_session": True}
         try:
             self._proc = subprocess.Popen(
                 [sys.executable, "-m", WORKER_MODULE], stdin=subprocess.PIPE,
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env,
-                start_new_session=True)
+                stdout=subprocess.PIPE, stderr=self._stderr, env=env, **isolation)
         except OSError as exc:
+            self._stderr.close()
             raise RecordingError(f"cannot start the recording worker for {self.path}: {exc}"
                                  ) from exc
-        self._outbox: queue.SimpleQueue[bytes | None] = queue.SimpleQueue()
+        self._outbox: queue.Queue[bytes | None] = queue.Queue(MAX_QUEUED_RECORDS)
+        self._abandoned = threading.Event()  # finish() gave up on the worker: sender, stop
         self._failure: str | None = None
         self._finished = False
         self._report: wire.SinkReport | None = None
@@ -129,9 +151,11 @@ class SinkProcess:
         if self._early is None and not self._finished and self._proc.poll() is not None:
             with self._lock:
                 if self._early is None:  # it has exited: its report (and stderr) are complete
-                    out = self._proc.stdout.read() if self._proc.stdout else b""
-                    err = self._proc.stderr.read() if self._proc.stderr else b""
-                    self._early = self._parse_report(out, err)
+                    out = b""
+                    if self._proc.stdout is not None:
+                        out = self._proc.stdout.read()
+                        self._proc.stdout.close()
+                    self._early = self._parse_report(out)
                     # the worker's own reason first (a broken pipe is only its consequence)
                     self._failure = self._early.error or self._failure or (
                         f"the recording worker exited early (code {self._proc.returncode})")
@@ -146,36 +170,53 @@ class SinkProcess:
         """The E2E counts per direction (known once :meth:`finish` has returned)."""
         return dict(self._report.stats) if self._report is not None else {}
 
-    def finish(self) -> wire.SinkReport:
-        """Hand over the rest, let the worker finish the file, and return its report."""
+    def finish(self, timeout_s: float = FINISH_TIMEOUT_S) -> wire.SinkReport:
+        """Hand over the rest, let the worker finish the file, and return its report.
+
+        Waits at most ``timeout_s`` in all; a worker that has not finished by then
+        (stalled, stopped) is killed and the recording reported as failed.
+        """
         with self._lock:
             if self._report is not None:
                 return self._report
-            if not self._finished:
-                self._finished = True
-                self._outbox.put(wire.record(wire.FINISH))
-                self._outbox.put(None)
-        self._sender.join()
-        if self._early is not None:  # exited before FINISH; its output was read then
-            with contextlib.suppress(OSError, ValueError):
-                if self._proc.stdin is not None:
-                    self._proc.stdin.close()
-            self._proc.wait()
-            self._report = wire.SinkReport(self._early.frames_written, self._early.stats,
-                                           self._failure or self._early.error)
-            raise RecordingError(self._report.error or "the recording worker exited early")
+            first = not self._finished
+            self._finished = True
+        deadline = time.monotonic() + timeout_s
+        if first:  # FINISH for a worker that can take it, then the sender's end mark
+            if self.failure is None:
+                self._put_until(wire.record(wire.FINISH), deadline)
+            self._put_until(None, deadline)
+        self._sender.join(max(deadline - time.monotonic(), 0.0))
+        if self._sender.is_alive():  # the worker takes nothing more: give up on it
+            self._abandon()
         try:
-            out, err = self._proc.communicate(timeout=FINISH_TIMEOUT_S)
-        except subprocess.TimeoutExpired:
-            self._proc.kill()
-            out, err = self._proc.communicate()
-            self._report = wire.SinkReport(error=f"the recording worker did not finish within "
-                                                 f"{FINISH_TIMEOUT_S:g} s and was killed")
-        else:
-            self._report = self._parse_report(out, err)
-        if self._report.error is not None:  # the recorder adds "recording PATH failed: "
-            raise RecordingError(self._report.error)
-        return self._report
+            if self._early is not None:  # exited before FINISH; its output was read then
+                with contextlib.suppress(OSError, ValueError):
+                    if self._proc.stdin is not None:
+                        self._proc.stdin.close()
+                self._proc.wait()
+                self._report = wire.SinkReport(self._early.frames_written, self._early.stats,
+                                               self._failure or self._early.error)
+                raise RecordingError(self._report.error or "the recording worker exited early")
+            out = b""
+            try:
+                out, _ = self._proc.communicate(
+                    timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                self._abandon()
+                self._proc.communicate()
+            if self._abandoned.is_set():
+                self._report = wire.SinkReport(
+                    error=f"the recording worker did not finish within {timeout_s:g} s "
+                          f"and was killed")
+            else:
+                self._report = self._parse_report(out)
+            if self._report.error is not None:  # the recorder adds "recording PATH failed: "
+                raise RecordingError(self._report.error)
+            return self._report
+        finally:
+            self._sender.join(1.0)
+            self._stderr.close()
 
     def close(self) -> None:
         """Stop the worker after an error: it finishes the file with what it has."""
@@ -188,17 +229,42 @@ class SinkProcess:
     def _put(self, data: bytes) -> None:
         if self._finished:
             raise RecordingError(f"recording {self.path} is already finished")
-        failure = self.failure
-        if failure is not None:
-            raise RecordingError(failure)
-        self._outbox.put(data)
+        while True:  # waits while the worker is behind (the queue is full), not forever
+            failure = self.failure
+            if failure is not None:
+                raise RecordingError(failure)
+            try:
+                self._outbox.put(data, timeout=_PUT_POLL_S)
+                return
+            except queue.Full:
+                continue
+
+    def _put_until(self, item: bytes | None, deadline: float) -> bool:
+        """Queue ``item`` unless ``deadline`` passes first (then False). A sender whose
+        worker is gone drops what it takes, so the queue has room again at once."""
+        while time.monotonic() < deadline and not self._abandoned.is_set():
+            try:
+                self._outbox.put(item, timeout=_PUT_POLL_S)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def _abandon(self) -> None:
+        """Kill the worker and let the sender thread stop (its writes then fail)."""
+        self._abandoned.set()
+        with contextlib.suppress(OSError):
+            self._proc.kill()
 
     def _send_all(self) -> None:
         pipe = self._proc.stdin
         assert pipe is not None
         broken = False
-        while True:
-            item = self._outbox.get()
+        while not self._abandoned.is_set():
+            try:
+                item = self._outbox.get(timeout=_PUT_POLL_S)
+            except queue.Empty:
+                continue
             if item is None:
                 break
             if broken:
@@ -212,12 +278,22 @@ class SinkProcess:
                 with contextlib.suppress(subprocess.TimeoutExpired):
                     self._proc.wait(5.0)  # it is exiting: then its report says why
                 if self._proc.poll() is None or self.failure is None:
-                    self._failure = f"the recording worker stopped taking data ({exc})"
+                    with self._lock:
+                        self._failure = self._failure or (
+                            f"the recording worker stopped taking data ({exc})")
         # the pipe stays open: finish()'s communicate() flushes and closes it
 
-    def _parse_report(self, out: bytes, err: bytes) -> wire.SinkReport:
+    def _stderr_tail(self) -> str:
+        try:
+            self._stderr.seek(0)
+            text = self._stderr.read().decode(errors="replace")
+        except (OSError, ValueError):
+            return ""
+        return text.strip()[-_STDERR_TAIL:]
+
+    def _parse_report(self, out: bytes) -> wire.SinkReport:
         lines = out.strip().splitlines()
-        tail = err.decode(errors="replace").strip()[-_STDERR_TAIL:]
+        tail = self._stderr_tail()
         if not lines:
             detail = f": {tail}" if tail else ""
             return wire.SinkReport(error=f"the recording worker exited with code "

@@ -13,10 +13,13 @@ either way the file gets everything that arrived and its summary. Then it prints
 write failed (the report carries the error; the file is finished as far as it can be).
 SIGINT is ignored: the bench decides when the recording ends (it also starts this
 process in a session of its own, so a Ctrl-C at the terminal reaches only the bench).
+SIGTERM (``kill PID``, a service manager stopping everything) ends the input early: what
+has arrived is written and the file finished, as at the end of the input.
 """
 
 from __future__ import annotations
 
+import contextlib
 import queue
 import signal
 import sys
@@ -76,8 +79,10 @@ def apply(sink: RecordingSink, kind: int, body: bytes) -> None:
         raise RecordingError("expected one INIT record at the start, but got a second one")
 
 
-def serve(stdin: IO[bytes], stdout: IO[bytes]) -> int:
-    """Run the sink over ``stdin`` until FINISH or its end; report on ``stdout``."""
+def serve(stdin: IO[bytes], stdout: IO[bytes],
+          stop: threading.Event | None = None) -> int:
+    """Run the sink over ``stdin`` until FINISH, its end or ``stop``; report on ``stdout``."""
+    stop = stop if stop is not None else threading.Event()
     sink: RecordingSink | None = None
     error: str | None = None
     try:
@@ -93,6 +98,8 @@ def serve(stdin: IO[bytes], stdout: IO[bytes]) -> int:
             try:
                 item = items.get(timeout=POLL_S)
             except queue.Empty:
+                if stop.is_set():  # SIGTERM: everything that arrived has been written
+                    break
                 sink.flush_if_old()
                 continue
             if item is None:
@@ -114,14 +121,17 @@ def serve(stdin: IO[bytes], stdout: IO[bytes]) -> int:
         except Exception as exc:
             error = error or str(exc)
         report = wire.SinkReport(sink.frames_written, dict(sink.stats), error)
-    stdout.write(report.to_line())
-    stdout.flush()
+    with contextlib.suppress(OSError):  # the bench may be gone: the file is finished anyway
+        stdout.write(report.to_line())
+        stdout.flush()
     return 0 if error is None else 1
 
 
 def main() -> int:
+    stop = threading.Event()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return serve(sys.stdin.buffer, sys.stdout.buffer)
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.set())
+    return serve(sys.stdin.buffer, sys.stdout.buffer, stop)
 
 
 if __name__ == "__main__":

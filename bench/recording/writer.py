@@ -163,7 +163,8 @@ class Recorder(can.Listener):
     def frame_stats(self) -> dict[str, FrameStats]:
         """E2E counts per direction ("rx" from the drive, "tx" from the bench): so far
         with the ``thread`` worker, once :meth:`finish` has returned with ``process``."""
-        return self._sink.stats
+        with self._io_lock:  # not while the writer thread folds a batch into them
+            return self._sink.stats
 
     @property
     def worker_pid(self) -> int | None:

@@ -2,23 +2,29 @@
 
 from __future__ import annotations
 
+import contextlib
+import math
 import os
 import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from pathlib import Path
 
+import can
 import pytest
 from mcap.reader import make_reader
 from rec_support import telemetry_frames
 
 from bench.errors import RecordingError
 from bench.recording import schemas
+from bench.recording.frame_batch import FrameBatch, frame_batch_from_messages
 from bench.recording.reader import Recording
+from bench.recording.sink_process import MAX_QUEUED_RECORDS, SinkProcess
 from bench.recording.writer import RECORDER_WORKERS, Recorder
-from drivers.codec import Codec
+from drivers.codec import Codec, dbc_path
 
 CODEC = Codec()
 ROOT = Path(__file__).resolve().parents[2]
@@ -196,3 +202,113 @@ def test_a_full_disk_is_one_clear_recording_error(worker: str) -> None:
     assert "No space left on device" in str(noticed) and "/dev/full failed" in str(noticed)
     with pytest.raises(RecordingError, match="No space left on device"):
         recorder.finish()
+
+
+def _batch(n: int = 200) -> FrameBatch:
+    return frame_batch_from_messages(list(telemetry_frames(CODEC, n, corrupt=False).frames))
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="needs SIGSTOP/SIGCONT (POSIX)")
+def test_a_stalled_worker_makes_writers_wait_and_finish_gives_up(tmp_path: Path) -> None:
+    sink = SinkProcess(tmp_path / "stalled.mcap", dbc_text=dbc_path().read_text())
+    os.kill(sink.pid, signal.SIGSTOP)
+    try:
+        batch = _batch()
+        done = threading.Event()
+
+        def writer() -> None:
+            with contextlib.suppress(RecordingError):
+                for _ in range(MAX_QUEUED_RECORDS + 200):
+                    sink.write_frames(batch)
+            done.set()
+
+        thread = threading.Thread(target=writer, daemon=True)
+        thread.start()
+        assert not done.wait(1.5), "writes never waited for the stopped worker"
+        started = time.monotonic()
+        with pytest.raises(RecordingError, match=r"did not finish within 1 s and was killed"):
+            sink.finish(timeout_s=1.0)
+        assert time.monotonic() - started < 5.0
+        assert done.wait(5.0), "the waiting writer was not released"
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(sink.pid, signal.SIGCONT)
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGSTOP"), reason="needs SIGSTOP/SIGCONT (POSIX)")
+def test_a_worker_that_catches_up_loses_nothing_of_the_wait(tmp_path: Path) -> None:
+    path = tmp_path / "behind.mcap"
+    sink = SinkProcess(path, dbc_text=dbc_path().read_text())
+    batch = _batch(50)
+    os.kill(sink.pid, signal.SIGSTOP)
+    thread = threading.Thread(
+        target=lambda: [sink.write_frames(batch) for _ in range(MAX_QUEUED_RECORDS + 50)],
+        daemon=True)
+    thread.start()
+    time.sleep(0.5)
+    os.kill(sink.pid, signal.SIGCONT)  # the worker catches up: every record gets written
+    thread.join(30)
+    assert not thread.is_alive()
+    report = sink.finish()
+    assert report.frames_written == len(batch) * (MAX_QUEUED_RECORDS + 50)
+    with Recording.open(path) as rec:
+        assert not rec.truncated
+
+
+def test_sigterm_to_the_worker_finishes_the_file_with_what_arrived(tmp_path: Path) -> None:
+    path = tmp_path / "term.mcap"
+    sink = SinkProcess(path, dbc_text=dbc_path().read_text())
+    batch = _batch(300)
+    sink.write_frames(batch)
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline:  # until the worker has the frames and a file
+        with contextlib.suppress(OSError):
+            if path.stat().st_size > 10_000:
+                break
+        time.sleep(0.05)
+    time.sleep(0.3)
+    os.kill(sink.pid, signal.SIGTERM)
+    report = sink.finish()  # the worker stopped on its own and reported
+    assert report.frames_written == len(batch) and report.error is None
+    with Recording.open(path) as rec:
+        assert not rec.truncated and rec.warnings == []
+        assert rec.signals("TelemetryForce").drive_time_us.size == 300
+
+
+def _status(t_us: int, counter: int, stamp: float) -> can.Message:
+    return can.Message(timestamp=stamp, arbitration_id=CODEC.frame_id("DriveStatus"),
+                       is_extended_id=False, is_rx=True,
+                       data=CODEC.encode("DriveStatus", {"DriveTime": t_us}, counter))
+
+
+@pytest.mark.parametrize("worker", RECORDER_WORKERS)
+def test_odd_frames_are_recorded_and_do_not_stop_the_recording(tmp_path: Path,
+                                                               worker: str) -> None:
+    """A frame without a usable host time, and one placed before drive time 0."""
+    path = tmp_path / "odd.mcap"
+    early = can.Message(timestamp=1.001, arbitration_id=CODEC.frame_id("TelemetryPosition"),
+                        is_extended_id=False, is_rx=True, data=CODEC.encode(
+                            "TelemetryPosition", {"DriveTimeLow": (1 << 20) - 10}, 0))
+    odd = [_status(10, 0, 1.0), early,  # low bits 10 us before the first full time
+           can.Message(timestamp=math.nan, arbitration_id=0x7FF, data=b"\x00", is_rx=True),
+           can.Message(timestamp=-5.0, arbitration_id=0x7FE, data=b"\x01", is_rx=True)]
+    good = [_status(100_000 + 20_000 * i, 1 + i % 15, 2.0 + i * 1e-3) for i in range(50)]
+    before = time.time_ns()
+    with Recorder(path, worker=worker) as recorder:
+        recorder.on_messages_received(odd)
+        time.sleep(0.2)  # a batch of its own, then the good frames
+        recorder.on_messages_received(good)
+    topics = messages_by_topic(path)
+    raw = topics[schemas.RAW_TOPIC]
+    assert len(raw) == len(odd) + len(good)  # nothing dropped
+    position = [m for m in raw if schemas.RAW_HEADER.unpack(m[3][:6])[0] ==
+                CODEC.frame_id("TelemetryPosition")]
+    (_sequence, log_time, publish_time, data) = position[0]
+    assert publish_time == log_time  # no drive time before 0: stamped with the host time
+    assert not schemas.RAW_HEADER.unpack(data[:6])[1] & schemas.FLAG_DRIVE_TIME
+    for frame_id in (0x7FF, 0x7FE):  # no usable host time: the time it was recorded
+        (entry,) = [m for m in raw if schemas.RAW_HEADER.unpack(m[3][:6])[0] == frame_id]
+        assert entry[1] >= before
+    with Recording.open(path) as rec:
+        assert not rec.truncated
+        assert rec.signals("DriveStatus").drive_time_us.size == 51

@@ -8,6 +8,8 @@ must be equal.
 
 from __future__ import annotations
 
+import threading
+import time
 import uuid
 from collections.abc import Iterator
 
@@ -123,3 +125,41 @@ def test_listener_drains_the_bus_in_bursts_and_keeps_order() -> None:
         with side.cond:
             side.flush_telemetry_locked()
         assert side.drive_time == 1000 * (count - 1)
+
+
+class SlowListener(can.Listener):
+    """Counts calls, notes any overlap, and dawdles inside each call."""
+
+    def __init__(self) -> None:
+        self.calls = 0
+        self.inside = 0
+        self.overlaps = 0
+        self.entered = threading.Event()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        self.inside += 1
+        self.overlaps += self.inside > 1
+        self.calls += 1
+        self.entered.set()
+        time.sleep(0.002)
+        self.inside -= 1
+
+
+def test_listeners_are_called_one_at_a_time_and_not_after_removal(
+        node_frames: list[can.Message]) -> None:
+    side = ReceiveSide(CODEC, "lockstep", 10.0)
+    slow = SlowListener()
+    side.listeners.append(slow)
+    burst = node_frames[:40]
+    receiving = threading.Thread(target=side.on_messages, args=(burst,), daemon=True)
+    receiving.start()
+    assert slow.entered.wait(5.0)
+    for msg in burst[:10]:  # the sending thread's path, while the burst is delivered
+        side.dispatch(msg)
+    with side.listener_lock:  # what DriveClient.remove_listener does
+        side.listeners.remove(slow)
+    after_removal = slow.calls
+    receiving.join(5.0)
+    side.on_messages(node_frames[40:80])
+    assert slow.overlaps == 0
+    assert after_removal == slow.calls == 50  # the whole burst, the 10 sent, nothing later

@@ -32,16 +32,17 @@ def load_soak() -> ModuleType:
 def test_short_soak_loses_no_frame(tmp_path: Path) -> None:
     soak = load_soak()
     result = soak.run_soak(SOAK_S, tmp_path / "soak.mcap", model="ideal")
-    print("\n" + "\n".join(result.lines()))
-    assert result.seconds >= SOAK_S * 0.9
-    assert result.lost == 0, result.lines()
-    assert result.recorded == result.sent
-    assert result.e2e_errors == 0 and result.e2e_lost == 0
-    assert result.stopped == "", result.stopped
+    info = "\n".join(result.lines())  # every assertion says what the soak measured
+    print("\n" + info)
+    assert result.seconds >= SOAK_S * 0.9, info
+    assert result.lost == 0, info
+    assert result.recorded == result.sent, info
+    assert result.e2e_errors == 0 and result.e2e_lost == 0, info
+    assert result.stopped == "", info
     rate = result.frames_sent / result.seconds
-    assert rate > 0.9 * EXPECTED_FPS  # full telemetry rate, paced by the wall clock
-    assert result.rss_growth_mb < 50.0  # flat: a 6 s recording is ~1 MB on disk
-    assert result.recorder_worker == "process"  # as bench run records
-    assert result.worker_peak_rss_mb > 0 and result.worker_rss_growth_mb < 50.0
+    assert rate > 0.9 * EXPECTED_FPS, info  # full telemetry rate, paced by the wall clock
+    assert result.rss_growth_mb < 50.0, info  # flat: a 6 s recording is ~1 MB on disk
+    assert result.recorder_worker == "process", info  # as bench run records
+    assert result.worker_peak_rss_mb > 0 and result.worker_rss_growth_mb < 50.0, info
     for figure in (result.delivery, result.pacing):
         assert math.isfinite(figure.p99_ms) and 0 <= figure.p50_ms <= figure.max_ms
