@@ -28,6 +28,7 @@ and skip the remaining repeats. Nothing here knows whether the drive is real.
 
 from __future__ import annotations
 
+import hashlib
 import re
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -60,6 +61,8 @@ FIRST_CONTACT_TIMEOUT_S = 60.0
 # stops in about 1 s of drive time; 5 s leaves room for a slower drive, which is then left
 # stopping (it is disabled).
 SAFE_STATE_WAIT_US = 5_000_000
+# a DUT serial longer than this is shortened in file names (metadata keeps all of it)
+MAX_DUT_NAME_CHARS = 64
 _NAME_RE = re.compile(r"[^A-Za-z0-9.+-]+")
 
 
@@ -264,17 +267,24 @@ def check_planned_commands(procedures: Sequence[Any], limits: CommandLimits,
 
 
 def recording_name(started: datetime, dut: str, strategy: Strategy, index: int) -> str:
-    """``20250131T120000Z_<dut>_<strategy>_r<k>.mcap`` (characters safe in any file system)."""
+    """``20250131T120000Z_<dut>_<strategy>_r<k>.mcap`` (characters safe in any file system).
+
+    A DUT serial longer than :data:`MAX_DUT_NAME_CHARS` is shortened in the name (its
+    start and a hash of the whole, so two long serials still give two names); the
+    recording's metadata keeps the full serial."""
     stamp = started.strftime("%Y%m%dT%H%M%SZ")
     safe_dut = _NAME_RE.sub("-", dut).strip("-") or "dut"
+    if len(safe_dut) > MAX_DUT_NAME_CHARS:
+        digest = hashlib.sha256(dut.encode("utf-8", "surrogatepass")).hexdigest()[:12]
+        safe_dut = f"{safe_dut[:MAX_DUT_NAME_CHARS - 13]}-{digest}"
     return f"{stamp}_{safe_dut}_{strategy.label}_r{index}.mcap"
 
 
 def unique_recording_path(directory: Path, name: str) -> Path:
-    """``directory/name``, or with ``-1``, ``-2`` ... when that file exists already."""
-    path = directory / name
-    stem, counter = path.stem, 1
-    while path.exists():
-        path = directory / f"{stem}-{counter}.mcap"
-        counter += 1
-    return path
+    """Claim ``directory/name``, or ``name-1``, ``name-2`` ... when taken: the file is
+    created exclusively (empty), so two runs started at once into one directory never get
+    the same file (:func:`bench.output_files.claim_new_file`)."""
+    from bench.output_files import claim_new_file
+
+    path = Path(name)
+    return claim_new_file(directory, path.stem, path.suffix)

@@ -149,7 +149,7 @@ class CampaignRun:
         name = recording_name(started, dut, st.strategy, self.index)
         path = unique_recording_path(directory, name)
         self.progress.run_started(self.index, st.repeat, str(path), self.session.description)
-        recorder = Recorder(path, worker=st.recorder_worker)
+        recorder = Recorder(path, worker=st.recorder_worker, claimed=True)
         self._recorder = recorder
         client.add_listener(recorder)
         self._identity = identity
@@ -285,6 +285,7 @@ class CampaignRun:
 
     # -- scoring and reports ----------------------------------------------------------
     def _score_and_report(self, path: Path, aborted: bool, error: str) -> RunResult:
+        from bench.output_files import OutputPolicy
         from bench.recording import Recording
         from bench.reports import write_reports
         from procedures.scoring import score_recording
@@ -294,7 +295,10 @@ class CampaignRun:
             scored = score_recording(recording, self.spec)
             record = RunRecord.from_recording(path, scored, repeat_index=self.index,
                                               recording=recording)
-            written = write_reports(self.formats, record, recording, path.parent)
+            # named after the recording, which was created exclusively: a report file of
+            # that name (left by someone else) is never replaced, the next name is used
+            written = write_reports(self.formats, record, recording, path.parent,
+                                    OutputPolicy(next_free_name=True))
         self.progress.run_finished(
             self.index, self.settings.repeat,
             f"{record.outcome.value} (scored and reported in {time.monotonic() - started:.1f} s)",

@@ -9,15 +9,18 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
+
+from bench.output_files import force_option
 
 if TYPE_CHECKING:
     from virtual_hw.stability import BacklashSweep, PaperMargins, StabilityMargins
     from virtual_hw.stability_models import StabilityParameters, Strategy
 
 _STRATEGY_CHOICES = ("parallel", "cross-coupled", "both")
+_PLOT_FILES = ("sigma_min.png", "fig8_backlash.png", "fig9_step.png")
 
 
 def _strategies(name: str) -> list[Strategy]:
@@ -114,8 +117,15 @@ def _report(strategies: list[Strategy], kpp: float, p: StabilityParameters,
     return out
 
 
+def _save(fig: Any, target: Path, force: bool) -> None:
+    from bench.output_files import replacing_output
+
+    with replacing_output(target, force=force) as temp:
+        fig.savefig(temp, dpi=110)
+
+
 def _plot(directory: Path, strategies: list[Strategy], kpp: float,
-          p: StabilityParameters, sweep: BacklashSweep) -> list[Path]:
+          p: StabilityParameters, sweep: BacklashSweep, force: bool = False) -> list[Path]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -135,7 +145,7 @@ def _plot(directory: Path, strategies: list[Strategy], kpp: float,
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
     written.append(directory / "sigma_min.png")
-    fig.savefig(written[-1], dpi=110)
+    _save(fig, written[-1], force)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -151,7 +161,7 @@ def _plot(directory: Path, strategies: list[Strategy], kpp: float,
     ax.legend()
     ax.grid(True, alpha=0.3)
     written.append(directory / "fig8_backlash.png")
-    fig.savefig(written[-1], dpi=110)
+    _save(fig, written[-1], force)
     plt.close(fig)
 
     fig, ax = plt.subplots(figsize=(7, 4))
@@ -164,7 +174,7 @@ def _plot(directory: Path, strategies: list[Strategy], kpp: float,
     ax.legend()
     ax.grid(True, alpha=0.3)
     written.append(directory / "fig9_step.png")
-    fig.savefig(written[-1], dpi=110)
+    _save(fig, written[-1], force)
     plt.close(fig)
     return written
 
@@ -176,16 +186,21 @@ def _plot(directory: Path, strategies: list[Strategy], kpp: float,
               show_default=True, help="Position gain for the H-infinity and step sections.")
 @click.option("--plot", "plot_dir", type=click.Path(file_okay=False, path_type=Path),
               default=None, help="Write sigma_min, Fig. 8 and Fig. 9 PNGs to this directory.")
-def command(strategy_name: str, kpp: float, plot_dir: Path | None) -> None:
+@force_option
+def command(strategy_name: str, kpp: float, plot_dir: Path | None, force: bool) -> None:
     """Stability margins of the parallel and cross-coupled strategies (paper Sections III-V)."""
+    from bench.output_files import check_new_output
     from virtual_hw.stability import backlash_sweep
     from virtual_hw.stability_models import StabilityParameters
 
+    if plot_dir is not None:  # every file checked before anything is computed
+        for name in _PLOT_FILES:
+            check_new_output(plot_dir / name, force=force)
     params = StabilityParameters()
     strategies = _strategies(strategy_name)
     sweep = backlash_sweep(params)
     for line in _report(strategies, kpp, params, sweep):
         click.echo(line)
     if plot_dir is not None:
-        for path in _plot(plot_dir, strategies, kpp, params, sweep):
+        for path in _plot(plot_dir, strategies, kpp, params, sweep, force):
             click.echo(f"wrote {path}")

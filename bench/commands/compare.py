@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from bench.output_files import force_option
+
 _CANDIDATE_FLAGS = ("--candidate", "-c")
 
 
@@ -45,9 +47,11 @@ class _CandidateListCommand(click.Command):
 @click.option("--format", "-f", "output_format", default="terminal", show_default=True,
               help="Output: terminal, json or html.")
 @click.option("-o", "--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
-              default=None, help="Write the output to this file instead of stdout.")
+              default=None, help="Write the output to this file instead of stdout (never "
+                                 "one of the inputs; an existing file only with --force).")
+@force_option
 def command(baseline: tuple[Path, ...], candidate: tuple[Path, ...], spec_path: Path | None,
-            output_format: str, out_path: Path | None) -> None:
+            output_format: str, out_path: Path | None, force: bool) -> None:
     """Compare BASELINE runs (recordings or run records) with the --candidate runs.
 
     Per measurement: the means, the delta, the spread across repeats and a
@@ -59,11 +63,15 @@ def command(baseline: tuple[Path, ...], candidate: tuple[Path, ...], spec_path: 
 
     from bench.compare import compare_runs, spec_rules
     from bench.exit_codes import ExitCode
+    from bench.output_files import OutputPolicy, check_new_output, write_output
     from bench.reports.compare_report import check_compare_format, render_comparison
     from bench.reports.terminal import stream_wants_colour
     from bench.scored_recording import load_spec_for, print_warnings, read_run_with_warnings
 
     fmt = check_compare_format(output_format)
+    inputs = (*baseline, *candidate, *((spec_path,) if spec_path is not None else ()))
+    if out_path is not None:  # before any scoring: a refused output wastes no time
+        check_new_output(out_path, inputs=inputs, force=force)
     spec = load_spec_for(spec_path)
     runs = {}
     for path in (*baseline, *candidate):  # each file's reader warnings, named, before the table
@@ -79,8 +87,7 @@ def command(baseline: tuple[Path, ...], candidate: tuple[Path, ...], spec_path: 
     colour = out_path is None and stream_wants_colour(sys.stdout)
     text = render_comparison(comparison, fmt, colour=colour)
     if out_path is not None:
-        out_path.parent.mkdir(parents=True, exist_ok=True)
-        out_path.write_text(text, encoding="utf-8")
+        write_output(out_path, text, OutputPolicy(inputs=inputs, force=force))
         click.echo(f"wrote {out_path}", err=True)
     else:
         click.echo(text, nl=False)

@@ -6,6 +6,8 @@ from pathlib import Path
 
 import click
 
+from bench.output_files import force_option
+
 
 @click.command("export")
 @click.argument("log", type=click.Path(path_type=Path, dir_okay=False))
@@ -13,16 +15,28 @@ import click
               help="csv: one file per message with decoded signals (in a directory); "
                    "blf/asc: raw frames via python-can's writers.")
 @click.option("-o", "--output", type=click.Path(path_type=Path), default=None,
-              help="Output file (blf/asc) or directory (csv); default next to LOG.")
-def command(log: Path, fmt: str, output: Path | None) -> None:
-    """Export a recording for spreadsheets (CSV) or CANalyzer/CANoe (BLF, ASC)."""
+              help="Output file (blf/asc) or directory (csv); default next to LOG. Never LOG "
+                   "itself; an existing file only with --force.")
+@force_option
+def command(log: Path, fmt: str, output: Path | None, force: bool) -> None:
+    """Export a recording for spreadsheets (CSV) or CANalyzer/CANoe (BLF, ASC).
+
+    The reader's warnings (a truncated or damaged recording) are printed on stderr,
+    with how many frames the export is missing.
+    """
     from bench.recording.export import export_csv, export_frames
+    from bench.scored_recording import print_warnings
 
     if fmt == "csv":
         target = output if output is not None else log.with_name(log.stem + "_csv")
-        files = export_csv(log, target)
-        click.echo(f"wrote {len(files)} CSV file(s) to {target}")
+        report = export_csv(log, target, force=force)
+        done = f"wrote {len(report.files)} CSV file(s) to {target}"
     else:
         target = output if output is not None else log.with_suffix("." + fmt)
-        count = export_frames(log, target, fmt)
-        click.echo(f"wrote {count} frames to {target}")
+        report = export_frames(log, target, fmt, force=force)
+        done = f"wrote {report.frames_written} frames to {target}"
+    print_warnings(report.warnings)
+    skipped = report.skipped_text()
+    if skipped:
+        click.echo(f"warning: {log}: {skipped}", err=True)
+    click.echo(done)

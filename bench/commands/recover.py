@@ -6,18 +6,22 @@ from pathlib import Path
 
 import click
 
+from bench.output_files import force_option
+
 
 @click.command("recover")
 @click.argument("broken", type=click.Path(path_type=Path, dir_okay=False))
 @click.option("-o", "--output", type=click.Path(path_type=Path, dir_okay=False), required=True,
-              help="Recovered recording to write (never the input).")
-def command(broken: Path, output: Path) -> None:
+              help="Recovered recording to write (never the input nor a link to it; an "
+                   "existing file only with --force).")
+@force_option
+def command(broken: Path, output: Path, force: bool) -> None:
     """Keep every complete chunk, metadata and attachment of BROKEN in a new indexed file."""
     from bench.recording.recover import recover
+    from bench.scored_recording import print_warnings
 
-    report = recover(broken, output)
-    for note in report.warnings:
-        click.echo(f"warning: {note}", err=True)
+    report = recover(broken, output, force=force)
+    print_warnings(report.warnings)
     state = "was complete; rewritten" if report.was_complete else "recovered"
     click.echo(f"{broken} {state}: {report.messages} messages in {report.chunks} chunks, "
                f"{report.metadata} metadata, {report.attachments} attachments -> {output}")

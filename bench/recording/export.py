@@ -1,21 +1,78 @@
-"""Exports of a recording: decoded signals to CSV, raw frames to BLF / ASC."""
+"""Exports of a recording: decoded signals to CSV, raw frames to BLF / ASC.
+
+Output files are written by :mod:`bench.output_files` (never over the recording itself,
+an existing file only with ``force``, through a temporary file renamed when complete).
+Each export returns what it wrote and what it could not: the reader's warnings (a
+truncated file, a skipped damaged chunk) and how many frames are missing from the output,
+so a damaged recording is never exported in silence.
+"""
 
 from __future__ import annotations
 
 import csv
+from dataclasses import dataclass
 from pathlib import Path
 
 import can
 
 from bench.errors import RecordingError
+from bench.output_files import check_not_an_input, replacing_output
+from bench.recording import schemas
 from bench.recording.reader import Recording
 
 _FRAME_WRITERS = {"blf": can.BLFWriter, "asc": can.ASCWriter}
 
 
-def export_csv(path: Path, directory: Path) -> list[Path]:
+@dataclass(frozen=True)
+class ExportReport:
+    """What an export wrote and what it left out.
+
+    ``frames_in_file`` is the raw frame count the recording's own summary states (None
+    when the file has no readable summary, e.g. truncated); ``frames_read`` the frames
+    the reader could read; ``frames_skipped`` the frames the output lacks: those the
+    summary states but the reader could not read, and (BLF/ASC) frames the writer
+    refused.
+    """
+
+    files: tuple[Path, ...]
+    frames_written: int
+    frames_read: int
+    frames_in_file: int | None
+    frames_skipped: int
+    warnings: tuple[str, ...]
+
+    def skipped_text(self) -> str:
+        """``skipped N frame(s) ...`` or an empty string when nothing is known missing."""
+        if self.frames_in_file is None and self.warnings:
+            return ("frames after the damage are missing (the recording has no readable "
+                    "summary, so how many is unknown)")
+        if self.frames_skipped:
+            stated = (f" of the {self.frames_in_file} its summary states"
+                      if self.frames_in_file is not None else "")
+            return f"skipped {self.frames_skipped} frame(s){stated}"
+        return ""
+
+
+def summary_frame_count(path: Path) -> int | None:
+    """The number of raw frames the recording's summary (Statistics record) states, or
+    None when it has no readable summary."""
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as stream:
+            summary = make_reader(stream).get_summary()
+    except Exception:  # any damage of the summary: the count is unknown, never an error
+        return None
+    if summary is None or summary.statistics is None:
+        return None
+    raw = [cid for cid, ch in summary.channels.items() if ch.topic == schemas.RAW_TOPIC]
+    return sum(int(summary.statistics.channel_message_counts.get(cid, 0)) for cid in raw)
+
+
+def export_csv(path: Path, directory: Path, *, force: bool = False) -> ExportReport:
     """One ``<Message>.csv`` per message with samples: drive_time_us, log_time_ns, signals."""
     written: list[Path] = []
+    check_not_an_input(directory, (path,))
     with Recording.open(path) as rec:
         try:
             directory.mkdir(parents=True, exist_ok=True)
@@ -28,35 +85,54 @@ def export_csv(path: Path, directory: Path) -> list[Path]:
             target = directory / f"{name}.csv"
             columns = [arrays.drive_time_us, arrays.log_time_ns,
                        *(arrays.values[s] for s in arrays.names)]
-            with open(target, "w", newline="") as handle:
+            with replacing_output(target, inputs=(path,), force=force) as temp, \
+                    open(temp, "w", newline="") as handle:
                 out = csv.writer(handle)
                 out.writerow(["drive_time_us", "log_time_ns", *arrays.names])
                 cols = [c.tolist() for c in columns]
                 out.writerows(zip(*cols, strict=True))
             written.append(target)
-    return written
+        read = rec.frame_count
+        warnings = tuple(rec.warnings)
+    stated = summary_frame_count(path)
+    return ExportReport(files=tuple(written), frames_written=read, frames_read=read,
+                        frames_in_file=stated,
+                        frames_skipped=max(stated - read, 0) if stated is not None else 0,
+                        warnings=warnings)
 
 
-def export_frames(path: Path, target: Path, fmt: str) -> int:
-    """Write every raw frame with python-can's own BLF or ASC writer; returns the count."""
+def export_frames(path: Path, target: Path, fmt: str, *, force: bool = False) -> ExportReport:
+    """Write every raw frame with python-can's own BLF or ASC writer."""
     try:
         writer_type = _FRAME_WRITERS[fmt]
     except KeyError:
         raise RecordingError(f"expected a frame format {sorted(_FRAME_WRITERS)}, "
                              f"but got {fmt!r}") from None
-    with Recording.open(path) as rec:
+    refused = 0
+    with Recording.open(path) as rec, \
+            replacing_output(target, inputs=(path,), force=force) as temp:
         try:
-            writer = writer_type(str(target))
+            writer = writer_type(str(temp))
         except OSError as exc:
             raise RecordingError(f"cannot create {target}: {exc.strerror}") from None
         count = 0
         try:
             for msg in rec.frames():
-                writer.on_message_received(msg)
+                try:
+                    writer.on_message_received(msg)
+                except (ValueError, OverflowError, TypeError, KeyError, IndexError):
+                    refused += 1  # a frame the format cannot hold: counted, never a crash
+                    continue
                 count += 1
         finally:
             writer.stop()
-    return count
+        read = rec.frame_count
+        warnings = tuple(rec.warnings)
+    stated = summary_frame_count(path)
+    unread = max(stated - read, 0) if stated is not None else 0
+    return ExportReport(files=(target,), frames_written=count, frames_read=read,
+                        frames_in_file=stated, frames_skipped=unread + refused,
+                        warnings=warnings)
 
 
-__all__ = ["export_csv", "export_frames"]
+__all__ = ["ExportReport", "export_csv", "export_frames", "summary_frame_count"]

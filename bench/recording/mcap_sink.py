@@ -25,6 +25,7 @@ the open chunk is older than ``chunk_interval_s - poll_s`` by the wall clock.
 from __future__ import annotations
 
 import contextlib
+import os
 import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -82,6 +83,28 @@ class PendingEvent:
     data: bytes
 
 
+def open_recording_file(path: Path, *, claimed: bool = False) -> IO[bytes]:
+    """The file a recording is written to, open for binary writing: created exclusively
+    (an existing file is evidence: never written over), or with ``claimed`` the empty file
+    the caller created exclusively for it (:func:`bench.output_files.claim_new_file`)."""
+    try:
+        if claimed:
+            handle = open(path, "r+b")  # noqa: SIM115 (the caller closes it)
+            size = os.fstat(handle.fileno()).st_size
+            if size:
+                handle.close()
+                raise RecordingError(f"cannot write recording {path}: expected the empty "
+                                     f"file claimed for it, but it holds {size} bytes")
+            return handle
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return open(path, "xb")
+    except FileExistsError:
+        raise RecordingError(f"cannot create recording {path}: expected a new file, but it "
+                             "exists (a recording is never written over)") from None
+    except OSError as exc:
+        raise RecordingError(f"cannot create recording {path}: {exc}") from exc
+
+
 class RecordingSink:
     """Writes one MCAP recording from frame batches, events, metadata and attachments.
 
@@ -93,7 +116,7 @@ class RecordingSink:
     def __init__(self, path: str | Path, *, dbc_text: str | None = None,
                  codec: Codec | None = None, chunk_interval_s: float = 1.0,
                  compression: str = "zstd", attach_dbc: bool = True,
-                 poll_s: float = 0.05) -> None:
+                 poll_s: float = 0.05, claimed: bool = False) -> None:
         if not chunk_interval_s > 0:
             raise RecordingError(f"expected chunk_interval_s > 0, but got {chunk_interval_s}")
         if compression not in COMPRESSION:
@@ -113,11 +136,7 @@ class RecordingSink:
         self._poll_s = float(poll_s)
         self._classifier = FrameClassifier(codec)
         self._decoder = BatchDecoder(build_decoders(codec))
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 (closed in finish)
-        except OSError as exc:
-            raise RecordingError(f"cannot create recording {self.path}: {exc}") from exc
+        self._file: IO[bytes] = open_recording_file(self.path, claimed=claimed)
         try:
             self._writer: Writer = FastWriter(self._file, chunk_size=MAX_CHUNK_BYTES,
                                               compression=COMPRESSION[compression])

@@ -6,6 +6,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bench.errors import RecordingError, UsageError
+from bench.output_files import check_new_output, replacing_output
 from bench.recording import events as ev
 from bench.recording.inspection import procedure_name
 from bench.recording.reader import Recording
@@ -45,14 +46,34 @@ def procedure_span(rec: Recording, name: str) -> tuple[int | None, int | None]:
     return starts[0].drive_time_us, ends[-1].drive_time_us if ends else None
 
 
+def image_formats() -> tuple[str, ...]:
+    """The file suffixes (without the dot) matplotlib can save a figure as."""
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    return tuple(sorted(FigureCanvasBase.get_supported_filetypes()))
+
+
+def check_image_path(output: Path) -> None:
+    """Refuse an output name whose suffix is not an image format matplotlib writes."""
+    formats = image_formats()
+    if output.suffix.lstrip(".").lower() not in formats:
+        raise UsageError(f"{output}: expected an image file name ending in "
+                         f"{', '.join('.' + f for f in formats)}, but got "
+                         f"{output.suffix or 'no suffix'!r}")
+
+
 def plot_recording(path: Path, output: Path, signals: Sequence[str], *,
                    procedure: str | None = None, t_from_s: float | None = None,
-                   t_to_s: float | None = None) -> Path:
+                   t_to_s: float | None = None, force: bool = False) -> Path:
+    """Plot ``signals`` of the recording ``path`` to the image ``output`` (never ``path``
+    itself; an existing file only with ``force``: :mod:`bench.output_files`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    check_image_path(output)
+    check_new_output(output, inputs=(path,), force=force)
     with Recording.open(path) as rec:
         resolved = [resolve_signal(rec, s) for s in signals]
         start_us = None if t_from_s is None else round(t_from_s * 1e6)
@@ -80,7 +101,8 @@ def plot_recording(path: Path, output: Path, signals: Sequence[str], *,
         fig.suptitle(path.name + (f" - {procedure}" if procedure else ""), fontsize=10)
         fig.tight_layout()
         try:
-            fig.savefig(output, dpi=110)
+            with replacing_output(output, inputs=(path,), force=force) as temp:
+                fig.savefig(temp, dpi=110)
         except OSError as exc:
             raise RecordingError(f"cannot write {output}: {exc.strerror}") from None
         finally:

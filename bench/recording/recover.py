@@ -15,7 +15,8 @@ from mcap.writer import CompressionType, Writer
 
 from bench import __version__
 from bench.errors import RecordingError
-from bench.recording.scan import describe_truncation, scan
+from bench.output_files import check_new_output, replacing_output
+from bench.recording.scan import ScanResult, describe_truncation, scan
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
 RECOVERED_METADATA = "recovered"
@@ -34,19 +35,32 @@ class RecoverReport:
     warnings: tuple[str, ...]
 
 
-def recover(source: str | Path, target: str | Path) -> RecoverReport:
+def recover(source: str | Path, target: str | Path, *, force: bool = False) -> RecoverReport:
+    """Write the readable part of ``source`` to ``target``: never over ``source`` (nor a
+    link to it), over an existing file only with ``force``, through a temporary file
+    renamed onto ``target`` when complete (:func:`bench.output_files.replacing_output`)."""
     src, dst = Path(source), Path(target)
-    if dst.exists() and dst.resolve() == src.resolve():
-        raise RecordingError(f"expected an output path other than the input, but got {dst}")
+    check_new_output(dst, inputs=(src,), force=force)
     result = scan(src)
     notes = list(result.warnings)
     truncation = describe_truncation(result)
     if truncation is not None:
         notes.append(truncation)
+    with replacing_output(dst, inputs=(src,), force=force) as temp:
+        messages, dropped = _write_recovered(result, src, temp, notes)
+    return RecoverReport(source=src, target=dst, was_complete=result.complete,
+                         messages=messages, chunks=len(result.chunks),
+                         metadata=len(result.metadata), attachments=len(result.attachments),
+                         dropped_messages=dropped, warnings=tuple(notes))
+
+
+def _write_recovered(result: ScanResult, src: Path, temp: Path, notes: list[str]
+                     ) -> tuple[int, int]:
+    """Write the recovered file to ``temp``; returns (messages kept, messages dropped)."""
     try:
-        out = open(dst, "wb")  # noqa: SIM115 (closed below)
+        out = open(temp, "wb")  # noqa: SIM115 (closed below)
     except OSError as exc:
-        raise RecordingError(f"cannot create {dst}: {exc.strerror}") from None
+        raise RecordingError(f"cannot create {temp}: {exc.strerror}") from None
     messages = dropped = 0
     with out:
         writer = Writer(out, compression=CompressionType.ZSTD)
@@ -81,7 +95,4 @@ def recover(source: str | Path, target: str | Path) -> RecoverReport:
             "source": str(src), "source_bytes": str(result.file_size),
             "readable_bytes": str(result.good_bytes), "notes": " | ".join(notes)})
         writer.finish()
-    return RecoverReport(source=src, target=dst, was_complete=result.complete,
-                         messages=messages, chunks=len(result.chunks),
-                         metadata=len(result.metadata), attachments=len(result.attachments),
-                         dropped_messages=dropped, warnings=tuple(notes))
+    return messages, dropped

@@ -45,7 +45,7 @@ import bench
 from bench.errors import RecordingError
 from bench.recording import sink_wire as wire
 from bench.recording.frame_batch import FrameBatch
-from bench.recording.mcap_sink import COMPRESSION, PendingEvent
+from bench.recording.mcap_sink import COMPRESSION, PendingEvent, open_recording_file
 from drivers.e2e import FrameStats
 
 WORKER_MODULE = "bench.recording.sink_worker"
@@ -67,18 +67,17 @@ class SinkProcess:
     """The sink's calls, carried out by a worker process (see the module docstring)."""
 
     def __init__(self, path: str | Path, *, dbc_text: str, chunk_interval_s: float = 1.0,
-                 compression: str = "zstd", attach_dbc: bool = True) -> None:
+                 compression: str = "zstd", attach_dbc: bool = True,
+                 claimed: bool = False) -> None:
         if not chunk_interval_s > 0:
             raise RecordingError(f"expected chunk_interval_s > 0, but got {chunk_interval_s}")
         if compression not in COMPRESSION:
             raise RecordingError(
                 f"expected compression one of {sorted(COMPRESSION)}, but got {compression!r}")
         self.path = Path(path)
-        try:  # fail here, not in the worker, when the file cannot be written at all
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self.path.open("wb").close()
-        except OSError as exc:
-            raise RecordingError(f"cannot create recording {self.path}: {exc}") from exc
+        # the file is created (exclusively) or checked here, not in the worker, so a path
+        # that cannot be written, or is taken, fails at once; the worker fills this file
+        open_recording_file(self.path, claimed=claimed).close()
         env = dict(os.environ)
         env["PYTHONPATH"] = os.pathsep.join(
             p for p in (_project_root(), env.get("PYTHONPATH", "")) if p)
@@ -112,7 +111,7 @@ class SinkProcess:
         self._put(wire.json_record(wire.INIT, {
             "path": str(self.path.resolve()), "dbc_text": dbc_text,
             "chunk_interval_s": float(chunk_interval_s), "compression": compression,
-            "attach_dbc": bool(attach_dbc)}))
+            "attach_dbc": bool(attach_dbc), "claimed": True}))
 
     # -- the sink's calls ----------------------------------------------------------
     @property

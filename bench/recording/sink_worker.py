@@ -55,7 +55,7 @@ def open_sink(body: bytes) -> RecordingSink:
             Path(init["path"]), dbc_text=str(init["dbc_text"]),
             chunk_interval_s=float(init["chunk_interval_s"]),
             compression=str(init["compression"]), attach_dbc=bool(init["attach_dbc"]),
-            poll_s=POLL_S)
+            poll_s=POLL_S, claimed=bool(init.get("claimed", False)))
     except KeyError as exc:
         raise RecordingError(f"expected {exc.args[0]!r} in the INIT record, but it is missing"
                              ) from exc

@@ -58,7 +58,10 @@ class Recorder(can.Listener):
     """Writes raw frames, decoded signals, events, metadata and attachments to MCAP.
 
     Use as a context manager or call :meth:`finish` (idempotent; :meth:`stop`
-    is the same, for python-can's Listener API).
+    is the same, for python-can's Listener API). The file is created exclusively (an
+    existing file is refused, never written over); ``claimed`` says the caller created
+    the empty file exclusively for this recording
+    (:func:`bench.output_files.claim_new_file`, as ``bench run`` does).
     """
 
     def __init__(
@@ -71,6 +74,7 @@ class Recorder(can.Listener):
         dbc_text: str | None = None,
         attach_dbc: bool = True,
         worker: str = "thread",
+        claimed: bool = False,
     ) -> None:
         if worker not in RECORDER_WORKERS:
             raise RecordingError(f"expected a recorder worker ({', '.join(RECORDER_WORKERS)}), "
@@ -85,12 +89,13 @@ class Recorder(can.Listener):
         if worker == "process":  # the child decodes with dbc_text (the codec's own DBC)
             self._sink = SinkProcess(self.path, dbc_text=dbc_text,
                                      chunk_interval_s=chunk_interval_s,
-                                     compression=compression, attach_dbc=attach_dbc)
+                                     compression=compression, attach_dbc=attach_dbc,
+                                     claimed=claimed)
         else:
             self._sink = RecordingSink(self.path, dbc_text=dbc_text, codec=self.codec,
                                        chunk_interval_s=chunk_interval_s,
                                        compression=compression, attach_dbc=attach_dbc,
-                                       poll_s=POLL_S)
+                                       poll_s=POLL_S, claimed=claimed)
         self.chunk_interval_s = float(chunk_interval_s)
         self._pending: list[can.Message] = []
         self._events: list[PendingEvent] = []

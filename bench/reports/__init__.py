@@ -1,11 +1,15 @@
 """Report formats: a registry from a format name to its writer.
 
-Every writer has the signature ``writer(record, recording, out_dir) -> Path | None``:
+Every writer has the signature ``writer(record, recording, out_dir, policy=...) -> Path |
+None``:
 ``record`` is the :class:`bench.run_record.RunRecord`, ``recording`` the opened
 :class:`bench.recording.Recording` it was scored from (or None: formats that plot
 degrade gracefully), ``out_dir`` the directory to write into. It returns the file
 it wrote (named after the recording: ``<stem>.json``, ``<stem>.junit.xml``,
 ``<stem>.html``, ``<stem>.md``), or None for ``terminal``, which prints to stdout.
+Files are written by :func:`bench.output_files.write_output` with ``policy``
+(:class:`~bench.output_files.OutputPolicy`: never over an input, an existing file only
+with ``force``, or the next free name), through a temporary file renamed when complete.
 
     from bench.reports import write_reports
     paths = write_reports(["terminal", "json"], record, recording, Path("logs"))
@@ -20,9 +24,10 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import UsageError
+from bench.output_files import NEW_FILES_ONLY, OutputPolicy
 from bench.run_record import RunRecord
 
-ReportWriter = Callable[[RunRecord, Any, Path], "Path | None"]
+ReportWriter = Callable[..., "Path | None"]  # (record, recording, out_dir, policy=...)
 
 
 class UnknownReportFormat(UsageError):
@@ -92,13 +97,14 @@ def parse_formats(formats: str | Iterable[str]) -> tuple[str, ...]:
 
 
 def write_reports(formats: str | Iterable[str], record: RunRecord, recording: Any,
-                  out_dir: str | Path) -> list[Path]:
-    """Write ``record`` in every format named; returns the files written (in order)."""
+                  out_dir: str | Path, policy: OutputPolicy = NEW_FILES_ONLY) -> list[Path]:
+    """Write ``record`` in every format named, each file by ``policy``; returns the files
+    written (in order)."""
     names = parse_formats(formats)
     target = Path(out_dir)
     written: list[Path] = []
     for name in names:
-        path = report_writer(name)(record, recording, target)
+        path = report_writer(name)(record, recording, target, policy=policy)
         if path is not None:
             written.append(path)
     return written

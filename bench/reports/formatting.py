@@ -42,6 +42,14 @@ def report_basename(record: RunRecord) -> str:
     return f"run-{record.repeat_index}" if record.repeat_index else "run"
 
 
+REPORT_FILE_SUFFIXES = {"json": ".json", "junit": ".junit.xml", "html": ".html", "md": ".md"}
+
+
+def report_file_suffix(format_name: str) -> str | None:
+    """The file suffix of a report format (None for ``terminal``, which writes no file)."""
+    return REPORT_FILE_SUFFIXES.get(format_name)
+
+
 def summary_line(record: RunRecord) -> str:
     """``PASS: 12 passed, 0 failed, 0 inconclusive, 0 errors, 3 informational`` (+ reason)."""
     counts = record.counts()

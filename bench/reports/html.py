@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from bench.output_files import NEW_FILES_ONLY, OutputPolicy, check_new_output, write_output
 from bench.reports.formatting import (
     format_uncertainty,
     format_value,
@@ -136,11 +137,11 @@ def render_html(record: RunRecord, figures: Sequence[FigureImage]) -> str:
     return page(title, body)
 
 
-def write_html(record: RunRecord, recording: Any | None, out_dir: Path) -> Path:
+def write_html(record: RunRecord, recording: Any | None, out_dir: Path,
+               policy: OutputPolicy = NEW_FILES_ONLY) -> Path:
     from bench.reports.run_figures import run_figures
 
-    figures = run_figures(record, recording) if recording is not None else []
     target = Path(out_dir) / f"{report_basename(record)}.html"
-    target.parent.mkdir(parents=True, exist_ok=True)
-    target.write_text(render_html(record, figures), encoding="utf-8")
-    return target
+    check_new_output(target, inputs=policy.inputs, force=policy.force or policy.next_free_name)
+    figures = run_figures(record, recording) if recording is not None else []
+    return write_output(target, render_html(record, figures), policy)

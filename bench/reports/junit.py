@@ -14,9 +14,11 @@ Mapping (documented in docs/run-record.md):
 
 from __future__ import annotations
 
+import io
 import xml.etree.ElementTree as ET
 from pathlib import Path
 
+from bench.output_files import NEW_FILES_ONLY, OutputPolicy, write_output
 from bench.reports.formatting import (
     format_uncertainty,
     format_value,
@@ -48,11 +50,12 @@ def render_junit(record: RunRecord) -> ET.ElementTree:
     return ET.ElementTree(root)
 
 
-def write_junit(record: RunRecord, recording: object | None, out_dir: Path) -> Path:
-    target = Path(out_dir) / f"{report_basename(record)}.junit.xml"
-    target.parent.mkdir(parents=True, exist_ok=True)
-    render_junit(record).write(target, encoding="utf-8", xml_declaration=True)
-    return target
+def write_junit(record: RunRecord, recording: object | None, out_dir: Path,
+                policy: OutputPolicy = NEW_FILES_ONLY) -> Path:
+    data = io.BytesIO()
+    render_junit(record).write(data, encoding="utf-8", xml_declaration=True)
+    return write_output(Path(out_dir) / f"{report_basename(record)}.junit.xml",
+                        data.getvalue(), policy)
 
 
 def _suite(record: RunRecord, procedure: ProcedureRecord) -> ET.Element:

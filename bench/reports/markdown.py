@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from bench.output_files import NEW_FILES_ONLY, OutputPolicy, write_output
 from bench.reports.formatting import (
     format_uncertainty,
     format_value,
@@ -50,11 +51,10 @@ def render_markdown(record: RunRecord) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_markdown(record: RunRecord, recording: object | None, out_dir: Path) -> Path:
-    target = Path(out_dir) / f"{report_basename(record)}.md"
-    target.parent.mkdir(parents=True, exist_ok=True)
-    target.write_text(render_markdown(record), encoding="utf-8")
-    return target
+def write_markdown(record: RunRecord, recording: object | None, out_dir: Path,
+                   policy: OutputPolicy = NEW_FILES_ONLY) -> Path:
+    return write_output(Path(out_dir) / f"{report_basename(record)}.md",
+                        render_markdown(record), policy)
 
 
 def _cell(text: str) -> str:

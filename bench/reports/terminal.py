@@ -78,7 +78,7 @@ def stream_wants_colour(stream: Any) -> bool:
 
 
 def write_terminal(record: RunRecord, recording: object | None, out_dir: Path,
-                   stream: TextIO | None = None) -> Path | None:
+                   stream: TextIO | None = None, policy: object = None) -> Path | None:
     """Print the table to ``stream`` (stdout by default); writes no file, returns None."""
     target = stream if stream is not None else sys.stdout
     target.write(render_terminal(record, colour=stream_wants_colour(target)))

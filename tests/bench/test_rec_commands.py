@@ -64,12 +64,21 @@ def test_plot(log: Path, tmp_path: Path) -> None:
                          str(out_png))
     assert code == 0, err
     assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    code, _, err = run("plot", str(log), "--signal", "DriveTime", "-o", str(out_png))
+    before = out_png.read_bytes()
+    code, _, err = run("plot", str(log), "-o", str(out_png))
+    assert code == ExitCode.USAGE and "exists" in err and "--force" in err
+    assert out_png.read_bytes() == before  # refused: the existing file is untouched
+    code, _, err = run("plot", str(log), "-o", str(out_png), "--force")
+    assert code == 0, err
+    assert out_png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and out_png.read_bytes() != before
+    other = tmp_path / "q.png"
+    code, _, err = run("plot", str(log), "--signal", "DriveTime", "-o", str(other))
     assert code == ExitCode.USAGE and "ambiguous" in err
-    code, _, err = run("plot", str(log), "--procedure", "nope", "-o", str(out_png))
+    code, _, err = run("plot", str(log), "--procedure", "nope", "-o", str(other))
     assert code == ExitCode.USAGE and "amp_step" in err
-    code, _, err = run("plot", str(log), "--from", "1e6", "--to", "2e6", "-o", str(out_png))
+    code, _, err = run("plot", str(log), "--from", "1e6", "--to", "2e6", "-o", str(other))
     assert code == ExitCode.USAGE and "no samples" in err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["p.png"]  # no temporary left
 
 
 def test_export_csv(log: Path, tmp_path: Path) -> None:

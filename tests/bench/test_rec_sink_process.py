@@ -185,7 +185,9 @@ def test_an_unknown_worker_names_the_valid_ones(tmp_path: Path) -> None:
 def test_a_full_disk_is_one_clear_recording_error(worker: str) -> None:
     frames = list(telemetry_frames(CODEC, 300).frames)
     try:
-        recorder = Recorder(Path("/dev/full"), worker=worker)
+        # claimed: /dev/full stands for the empty file `bench run` creates exclusively
+        # (an existing path is otherwise refused: a recording is never written over)
+        recorder = Recorder(Path("/dev/full"), worker=worker, claimed=True)
     except RecordingError as exc:  # the thread worker writes the header at once
         assert worker == "thread" and "No space left on device" in str(exc)
         return
