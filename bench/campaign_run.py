@@ -28,10 +28,54 @@ from bench.campaign import (
 )
 from bench.campaign_progress import CampaignProgress
 from bench.campaign_target import TargetSession
+from bench.errors import RecordingError, RunBroken
 from bench.run_record import RunRecord
 from drivers.protocol import BenchState, DriveState
 
 _SAFE_STATES = (DriveState.DISABLED, DriveState.FAULT)
+
+
+class _StoppingRecorder:
+    """The recorder as the safe stop uses it: once a write of the recording has failed,
+    its events and metadata are skipped (the drive must be disabled all the same); before
+    that, their errors are raised as usual."""
+
+    def __init__(self, recorder: Any) -> None:
+        self._recorder = recorder
+
+    def event(self, kind: str, drive_time_us: int | None = None, **fields: Any) -> None:
+        try:
+            self._recorder.event(kind, drive_time_us, **fields)
+        except RecordingError:
+            if self._recorder.failure is None:
+                raise
+
+    def add_metadata(self, name: str, values: Any) -> None:
+        try:
+            self._recorder.add_metadata(name, values)
+        except RecordingError:
+            if self._recorder.failure is None:
+                raise
+
+
+def _finish_recording(recorder: Any) -> str | None:
+    """Finish the file; the reason when a write failed (before or now), else None."""
+    try:
+        recorder.finish()
+    except RecordingError as exc:
+        return str(exc)
+    failure: str | None = recorder.failure
+    return failure
+
+
+def _broken_run_text(failure: str, path: Path, stopped_at_us: int) -> str:
+    try:
+        size = f"{path.stat().st_size} bytes"
+    except OSError:
+        size = "its size unknown"
+    return (f"{failure}; the run was stopped at drive time {stopped_at_us / 1e6:.3f} s and "
+            "the drive disabled (a failed disable is reported above); what was written is "
+            f"kept in {path} ({size}; `bench inspect` and `bench recover` read it)")
 
 
 def wait_for_drive(client: Any, timeout_s: float = FIRST_CONTACT_TIMEOUT_S,
@@ -122,16 +166,20 @@ class CampaignRun:
             error = f"{type(exc).__name__}: {exc}"
         with self.guard.shielded():
             recorder = self._recorder
+            failure: str | None = None
+            stopped_at_us = client.drive_time_us
             try:
                 if recorder is not None and self._path is not None:
-                    self._stop_safely(client, recorder, error, aborted)
+                    self._stop_safely(client, _StoppingRecorder(recorder), error, aborted)
             finally:
                 client.close()
                 self.progress.attach_client(None)
                 if recorder is not None:
-                    recorder.finish()
+                    failure = _finish_recording(recorder)
             if recorder is None or self._path is None:  # aborted before anything was recorded
                 raise RunAborted(error or "aborted")
+            if failure is not None:  # a write failed: stopped there, nothing to score
+                raise RunBroken(_broken_run_text(failure, self._path, stopped_at_us))
             return self._score_and_report(self._path, aborted, error)
 
     # -- driving -----------------------------------------------------------------
@@ -297,8 +345,12 @@ class CampaignRun:
                                               recording=recording)
             # named after the recording, which was created exclusively: a report file of
             # that name (left by someone else) is never replaced, the next name is used
-            written = write_reports(self.formats, record, recording, path.parent,
-                                    OutputPolicy(next_free_name=True))
+            try:
+                written = write_reports(self.formats, record, recording, path.parent,
+                                        OutputPolicy(next_free_name=True))
+            except OSError as exc:  # a full disk after the recording was finished
+                raise RunBroken(f"cannot write the reports of {path} ({exc}); the recording "
+                                "is complete: `bench report` writes them later") from None
         self.progress.run_finished(
             self.index, self.settings.repeat,
             f"{record.outcome.value} (scored and reported in {time.monotonic() - started:.1f} s)",
@@ -311,8 +363,17 @@ class CampaignRun:
         self.procedure, self.step, self.fraction = item.procedure, item.step, item.fraction
         self.progress.update(item.procedure, item.step, int(item.drive_time_us), item.fraction)
         self.guard.check()
+        self._check_recording()
 
     def _client_progress(self, drive_time_us: int, amplitude: float | None) -> None:
         self.progress.update(self.procedure or "start", self.step, int(drive_time_us),
                              self.fraction)
         self.guard.check()
+        self._check_recording()
+
+    def _check_recording(self) -> None:
+        """Stop the run at the first failed write of the recording (a full disk): the
+        recorder keeps no more frames, so driving on would only make unrecorded motion."""
+        recorder = self._recorder
+        if recorder is not None and (failure := recorder.failure) is not None:
+            raise RunBroken(failure)

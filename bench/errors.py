@@ -13,3 +13,8 @@ class UsageError(BenchError, ValueError):
 
 class RecordingError(BenchError, OSError):
     """A recording cannot be written or read (not MCAP, truncated, corrupt, ...)."""
+
+
+class RunBroken(BenchError):
+    """A run that had started could not go on (its recording or reports could not be
+    written: a full disk, ...): exit 3, never "bad input" (something was run)."""

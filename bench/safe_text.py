@@ -26,8 +26,11 @@ _NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 # inline Markdown (emphasis, code, links, images, strike-through, table cells) escaped
 _MARKDOWN_TABLE = str.maketrans({
     "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;",
-    **{c: "\\" + c for c in "\\`*_[]|~!"},
+    **{c: "\\" + c for c in "\\`*[]|~!"},
 })
+# an underscore inside a word never starts emphasis (GFM): only those at a word's edge are
+# escaped, so names like amplitude_step stay readable in the .md source
+_EDGE_UNDERSCORE = re.compile(r"(?<![0-9A-Za-z])_|_(?![0-9A-Za-z])")
 
 
 def _escape(char: str) -> str:
@@ -68,7 +71,7 @@ def markdown_text(text: object) -> str:
     """``text`` safe in a Markdown table cell: printable, HTML escaped (``<img ...>`` is
     shown, not rendered), Markdown punctuation backslash-escaped, one line."""
     value = printable(str(text).replace("\r\n", " ").replace("\n", " ").replace("\r", " "))
-    return value.translate(_MARKDOWN_TABLE)
+    return _EDGE_UNDERSCORE.sub(r"\\_", value.translate(_MARKDOWN_TABLE))
 
 
 __all__ = ["markdown_text", "printable", "xml_text"]

@@ -98,8 +98,10 @@ def print_warnings(warnings: Sequence[str]) -> None:
     """Each warning as one ``warning: ...`` line on stderr."""
     import click
 
+    from bench.safe_text import printable
+
     for text in warnings:
-        click.echo(f"warning: {text}", err=True)
+        click.echo(f"warning: {printable(text)}", err=True)
 
 
 def open_recording(path: str | Path) -> Any:

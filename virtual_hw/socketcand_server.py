@@ -12,6 +12,10 @@ protocol, ASCII over TCP)::
     client: < send 123 3 11 22 33 > (ID hex; 3 or 8 digits; DLC; bytes in hex)
     server: < frame 123 1712345678.000001 112233 >   (ID, timestamp s, data hex)
 
+A ``< send ... >`` that cannot be a classic CAN frame (an ID with a sign or beyond 11 or
+29 bits, a DLC that is not the byte count or above 8) is refused with ``< error REASON >``
+and not forwarded; the client stays connected and the server keeps serving.
+
 The server is a hub: each frame from a client goes onto the server's bus (the
 node listens there) and to every other client; each frame from the bus goes to
 every client. The client's handshake reads each ``< ok >`` with one recv, so no
@@ -39,10 +43,20 @@ ATTACH_DELAY_S = 0.1  # a quiet client receives frames this long after its hands
 MAX_PENDING_CHARS = 4096  # a client line longer than this without '>' is garbage
 SEND_TIMEOUT_S = 2.0  # a client that cannot take frames for this long is dropped
 POLL_S = 0.05  # how often blocked threads look at the stop flag
+MAX_STANDARD_ID = 0x7FF  # 11 bits
+MAX_EXTENDED_ID = 0x1FFFFFFF  # 29 bits
 
 
 class SocketcandError(VirtualHwError, OSError):
     """The socketcand server could not start or a client broke the protocol."""
+
+
+def is_classic_frame(msg: can.Message) -> bool:
+    """Whether ``msg`` can be sent as a socketcand frame: an ID in 0..11 or 29 bits and at
+    most 8 data bytes (anything else on the bus is not forwarded)."""
+    ident = msg.arbitration_id
+    limit = MAX_EXTENDED_ID if msg.is_extended_id else MAX_STANDARD_ID
+    return isinstance(ident, int) and 0 <= ident <= limit and len(msg.data) <= 8
 
 
 def frame_to_text(msg: can.Message) -> str:
@@ -52,20 +66,46 @@ def frame_to_text(msg: can.Message) -> str:
     return f"< frame {ident} {msg.timestamp:.6f} {data} >"
 
 
+class MalformedFrame(ValueError):
+    """A ``< send ... >`` command that cannot be a CAN frame (the reason is the message)."""
+
+
+_HEX_DIGITS = frozenset("0123456789abcdefABCDEF")
+
+
+def _hex(text: str, what: str) -> int:
+    if not text or not set(text) <= _HEX_DIGITS:  # int(..., 16) would take "-1", "+1", "0x1"
+        raise MalformedFrame(f"expected {what} in hex digits, but got {text!r}")
+    return int(text, 16)
+
+
 def text_to_frame(command: str) -> can.Message | None:
-    """Parse ``< send ID DLC B0 B1 ... >`` (None for anything else)."""
+    """Parse ``< send ID DLC B0 B1 ... >`` (None for another command).
+
+    A send command that cannot be a classic CAN frame -- an ID with a sign or of more
+    than 11 bits (3 digits) or 29 bits (more digits), a DLC other than the number of
+    bytes or above 8, a byte that is not one -- raises :class:`MalformedFrame`.
+    """
     parts = command.strip("<> \t\r\n").split()
-    if len(parts) < 3 or parts[0] != "send":
+    if not parts or parts[0] != "send":
         return None
-    try:
-        ident = int(parts[1], 16)
-        dlc = int(parts[2], 16)
-        data = bytes(int(b, 16) for b in parts[3:])
-    except ValueError:
-        return None
-    if dlc != len(data) or dlc > 8:
-        return None
-    return can.Message(arbitration_id=ident, data=data, is_extended_id=len(parts[1]) > 3,
+    if len(parts) < 3:
+        raise MalformedFrame(f"expected < send ID DLC BYTES... >, but got {command.strip()!r}")
+    ident = _hex(parts[1], "a CAN ID")
+    extended = len(parts[1]) > 3
+    limit = MAX_EXTENDED_ID if extended else MAX_STANDARD_ID
+    if ident > limit:
+        raise MalformedFrame(f"expected a CAN ID of at most 0x{limit:X} "
+                             f"({'29' if extended else '11'} bits), but got {parts[1]}")
+    dlc = _hex(parts[2], "a DLC")
+    data = bytes(_hex(b, "a data byte") for b in parts[3:])
+    if any(len(b) > 2 for b in parts[3:]):
+        raise MalformedFrame(f"expected data bytes of at most 2 hex digits, but got "
+                             f"{' '.join(parts[3:])}")
+    if dlc > 8 or dlc != len(data):
+        raise MalformedFrame(f"expected a DLC of 0..8 equal to the number of data bytes "
+                             f"({len(data)}), but got {dlc}")
+    return can.Message(arbitration_id=ident, data=data, is_extended_id=extended,
                        timestamp=time.time())
 
 
@@ -121,6 +161,7 @@ class SocketcandServer:
         self._threads: list[threading.Thread] = []
         self.frames_from_clients = 0
         self.frames_to_clients = 0
+        self.frames_refused = 0  # malformed frames, from clients or the bus, not forwarded
 
     @property
     def port(self) -> int:
@@ -216,10 +257,13 @@ class SocketcandServer:
                 raise
             if msg is None:
                 continue
-            texts = [frame_to_text(msg)]
-            while len(texts) < 256 and (more := self.bus.recv(timeout=0.0)) is not None:
-                texts.append(frame_to_text(more))
-            self._broadcast("".join(texts), len(texts), exclude=None)
+            batch = [msg]
+            while len(batch) < 256 and (more := self.bus.recv(timeout=0.0)) is not None:
+                batch.append(more)
+            texts = [frame_to_text(m) for m in batch if is_classic_frame(m)]
+            self.frames_refused += len(batch) - len(texts)
+            if texts:
+                self._broadcast("".join(texts), len(texts), exclude=None)
 
     def _client_loop(self, client: _Client) -> None:
         try:
@@ -274,7 +318,13 @@ class SocketcandServer:
                 return "raw"
             client.send_text("< error only rawmode is supported >")
             return "closed"
-        msg = text_to_frame(command)
+        try:
+            msg = text_to_frame(command)
+        except MalformedFrame as exc:  # refused with a protocol error; the client stays
+            self.frames_refused += 1
+            log.debug("socketcand client %s: refused %r: %s", client.address, command, exc)
+            client.send_text(f"< error {_protocol_text(str(exc))} >")
+            return stage
         if msg is None:
             log.debug("socketcand client %s: ignored %r", client.address, command)
             return stage
@@ -293,6 +343,11 @@ class SocketcandServer:
         for client in clients:
             if client.send_text(text):
                 self.frames_to_clients += count
+
+
+def _protocol_text(text: str) -> str:
+    """``text`` fit for one socketcand reply: ASCII, no ``<``/``>`` that would end it."""
+    return text.encode("ascii", "replace").decode("ascii").replace("<", "(").replace(">", ")")
 
 
 def parse_host_port(text: str) -> tuple[str, int]:

@@ -17,6 +17,7 @@ def command(log: Path) -> None:
     """
     from bench.cli import project_errors
     from bench.recording.inspection import summarize
+    from bench.safe_text import printable
     from bench.scored_recording import load_spec_for
     from procedures.scoring import score_recording
 
@@ -27,4 +28,4 @@ def command(log: Path) -> None:
     except project_errors():
         pass  # summarize() below reports what is wrong with the file
     for line in summarize(log, scored):
-        click.echo(line)
+        click.echo(printable(line))  # metadata from the file: no control character acts

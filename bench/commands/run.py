@@ -18,21 +18,32 @@ _REPORT_DEFAULT = "terminal,json,junit,html,md"
 # stream reassembly, not a fault); without a logging setup it floods stderr.
 _SOCKETCAND_LOGGER = "can.interfaces.socketcand.socketcand"
 _SOCKETCAND_NOISE = "Got incomplete message"
+# python-can's periodic sender logs a send error with its traceback (log.exception) before
+# it calls the drive client's error handler, which reports it in one line ("heartbeat send
+# failed ..."): a bus that went away (a killed socketcand server) must not print a traceback
+_CYCLIC_SEND_LOGGER = "can.broadcastmanager"
 
 
 @contextmanager
-def _quiet_socketcand_reassembly() -> Iterator[None]:
+def _quiet_python_can_noise() -> Iterator[None]:
     import logging
 
-    def keep(record: logging.LogRecord) -> bool:
+    def keep_reassembly(record: logging.LogRecord) -> bool:
         return not str(record.msg).startswith(_SOCKETCAND_NOISE)
 
-    logger = logging.getLogger(_SOCKETCAND_LOGGER)
-    logger.addFilter(keep)
+    def keep_cyclic(record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        return not isinstance(error, OSError)  # reported by the drive client, in one line
+
+    filters = ((logging.getLogger(_SOCKETCAND_LOGGER), keep_reassembly),
+               (logging.getLogger(_CYCLIC_SEND_LOGGER), keep_cyclic))
+    for logger, keep in filters:
+        logger.addFilter(keep)
     try:
         yield
     finally:
-        logger.removeFilter(keep)
+        for logger, keep in filters:
+            logger.removeFilter(keep)
 
 
 @contextmanager
@@ -141,6 +152,7 @@ def command(interface: str | None, channel: str | None, bitrate: int | None,
     from bench.campaign_target import VirtualActuatorSettings
     from bench.errors import UsageError
     from bench.exit_codes import ExitCode
+    from bench.safe_text import printable
     from drivers.options import bus_config_from_options, station_from_options
     from drivers.protocol import Strategy
 
@@ -162,17 +174,18 @@ def command(interface: str | None, channel: str | None, bitrate: int | None,
     guard = AbortGuard()
     progress = StderrProgress()
     try:
-        with _abort_on_signals(guard), _quiet_socketcand_reassembly():
+        with _abort_on_signals(guard), _quiet_python_can_noise():
             result = run_campaign(settings, progress=progress, abort=guard)
     except RunAborted as exc:
-        click.echo(f"error: run aborted before anything was recorded: {exc.reason}", err=True)
+        click.echo(f"error: run aborted before anything was recorded: {printable(exc.reason)}",
+                   err=True)
         raise SystemExit(int(ExitCode.ERROR)) from None
     for run in result.runs:
         for path in run.report_paths:
             click.echo(f"wrote {path}", err=True)
         if run.error:
-            click.echo(f"error: run {run.record.repeat_index + 1} stopped early: {run.error}",
-                       err=True)
+            click.echo(f"error: run {run.record.repeat_index + 1} stopped early: "
+                       f"{printable(run.error)}", err=True)
     if len(result.runs) > 1:
         verdicts = ", ".join(f"r{r.record.repeat_index} {r.record.outcome.value}"
                              for r in result.runs)

@@ -32,6 +32,11 @@ from bench.errors import RecordingError
 from bench.recording import schemas
 
 ROW_BYTES = 8  # classic CAN payload; longer (CAN FD) payloads are kept aside
+# What a frame ID or DLC that cannot be a CAN value's is recorded as (python-can does not
+# check them: a socketcand peer sending ``< send -1 0 >`` gives arbitration_id -1). No CAN
+# frame has this ID (29 bits at most), so it is counted as an unknown ID, never decoded.
+OUT_OF_RANGE_ID = 0xFFFFFFFF
+OUT_OF_RANGE_DLC = 0xFF
 _MAGIC = b"FBT1"
 _HEAD = struct.Struct("<4sIIQ")
 _PER_FRAME = 8 + 4 + 1 + 1 + 2 + ROW_BYTES  # bytes per frame in the binary form
@@ -159,6 +164,23 @@ class FrameBatch:
         return cls(log_ns, frame_id, flags, dlc, length, payload, long)
 
 
+def _column(msgs: Sequence[can.Message], get: Any, dtype: Any, n: int,
+            substitute: int) -> npt.NDArray[Any]:
+    """One integer attribute of every message as ``dtype``; a value that does not fit
+    (an ID of -1 or above 32 bits from a broken client, a DLC of 300, not a number at
+    all) becomes ``substitute``, so one malformed frame never stops a recording."""
+    try:
+        return np.fromiter(map(get, msgs), dtype, n)
+    except (OverflowError, TypeError, ValueError):  # rare: the slow path, frame by frame
+        limit = int(np.iinfo(dtype).max)
+        values = []
+        for msg in msgs:
+            value = get(msg)
+            fits = isinstance(value, (int, np.integer)) and 0 <= int(value) <= limit
+            values.append(int(value) if fits else substitute)
+        return np.array(values, dtype=dtype)
+
+
 def empty_frame_batch() -> FrameBatch:
     return FrameBatch(np.zeros(0, np.int64), np.zeros(0, np.uint32), np.zeros(0, np.uint8),
                       np.zeros(0, np.uint8), np.zeros(0, np.uint16),
@@ -182,8 +204,8 @@ def frame_batch_from_messages(msgs: Sequence[can.Message]) -> FrameBatch:
     log_ns = (stamps * 1e9).astype(np.int64)  # truncates like int()
     if unstamped.any():
         log_ns[unstamped] = time.time_ns()
-    frame_id = np.fromiter(map(_GET_ID, msgs), np.uint32, n)
-    dlc = np.fromiter(map(_GET_DLC, msgs), np.uint8, n)
+    frame_id = _column(msgs, _GET_ID, np.uint32, n, OUT_OF_RANGE_ID)
+    dlc = _column(msgs, _GET_DLC, np.uint8, n, OUT_OF_RANGE_DLC)
     flags = np.zeros(n, dtype=np.uint8)
     for k, (get, bit) in enumerate(_FLAG_GETTERS):
         if k < 2 or any(map(get, msgs)):  # extended and rx vary; the rest are rarely set

@@ -177,6 +177,13 @@ class Recorder(can.Listener):
         return self._sink.pid if isinstance(self._sink, SinkProcess) else None
 
     @property
+    def failure(self) -> str | None:
+        """Why the recording stopped taking data (a write failed: disk full, the worker
+        died), or None while it records. Once set, frames are no longer kept."""
+        error = self._error
+        return None if error is None else f"recording {self.path} failed: {error}"
+
+    @property
     def frames_written(self) -> int:
         """Frames written to the MCAP file (``process`` worker: known after finish)."""
         return self._sink.frames_written

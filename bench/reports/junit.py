@@ -10,6 +10,8 @@ Mapping (documented in docs/run-record.md):
 - An informational measurement never fails its test case: its verdict is in
   ``<system-out>``. A procedure without measurements, and a run-level reason
   (aborted, drive fault), are a test case named ``procedure`` / ``run`` with an ``<error>``.
+- Characters XML 1.0 forbids (control characters in a serial, a reason, ...) are written
+  as visible escapes (``\x01``): the file always parses.
 """
 
 from __future__ import annotations
@@ -25,6 +27,7 @@ from bench.reports.formatting import (
     report_basename,
 )
 from bench.run_record import MeasurementRecord, ProcedureRecord, RunRecord
+from bench.safe_text import xml_text
 from procedures.results import Outcome
 
 
@@ -46,8 +49,19 @@ def render_junit(record: RunRecord) -> ET.ElementTree:
     for key, value in totals.items():
         root.set(key, str(value))
     root.set("time", _seconds(record.start_drive_us, record.end_drive_us))
+    _make_xml_safe(root)
     ET.indent(root)
     return ET.ElementTree(root)
+
+
+def _make_xml_safe(root: ET.Element) -> None:
+    """Every text and attribute without the characters XML 1.0 forbids (a serial with
+    ``\x01`` would make the file ill-formed and a CI would lose every result)."""
+    for element in root.iter():
+        if element.text:
+            element.text = xml_text(element.text)
+        for key, value in element.attrib.items():
+            element.set(key, xml_text(value))
 
 
 def write_junit(record: RunRecord, recording: object | None, out_dir: Path,

@@ -1,4 +1,8 @@
-"""Markdown summary, e.g. for ``$GITHUB_STEP_SUMMARY`` or a GitLab job summary."""
+"""Markdown summary, e.g. for ``$GITHUB_STEP_SUMMARY`` or a GitLab job summary.
+
+Every field is escaped (:func:`bench.safe_text.markdown_text`): HTML and Markdown in a
+serial, a station id or a reason are shown as text, never rendered.
+"""
 
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ from bench.reports.formatting import (
     verdict_text,
 )
 from bench.run_record import RunRecord
+from bench.safe_text import markdown_text
 from procedures.results import Outcome
 
 _MARKS = {Outcome.PASS: "✅", Outcome.FAIL: "❌", Outcome.INCONCLUSIVE: "⚠️",
@@ -23,7 +28,7 @@ def render_markdown(record: RunRecord) -> str:
     lines = [
         f"## {_MARKS[record.outcome]} Bench run: {record.outcome.value}",
         "",
-        summary_line(record),
+        _cell(summary_line(record)),
         "",
         "| DUT | firmware | strategy | station | clock | spec |",
         "|---|---|---|---|---|---|",
@@ -45,8 +50,8 @@ def render_markdown(record: RunRecord) -> str:
                 _cell(m.describe_limit()), _cell(format_uncertainty(m)),
                 f"{_MARKS[m.outcome]} {verdict_text(m)}", _cell(m.reason))) + " |")
     if record.recording_path:
-        lines += ["", f"Recording: `{record.recording_path}`"
-                  + (f" (sha256 `{record.recording_sha256[:16]}…`)"
+        lines += ["", f"Recording: {_cell(record.recording_path)}"
+                  + (f" (sha256 {_cell(record.recording_sha256[:16])}…)"
                      if record.recording_sha256 else "")]
     return "\n".join(lines) + "\n"
 
@@ -58,5 +63,6 @@ def write_markdown(record: RunRecord, recording: object | None, out_dir: Path,
 
 
 def _cell(text: str) -> str:
-    """Table-safe text: no pipes or newlines break the row."""
-    return (text or "-").replace("|", "\\|").replace("\n", " ")
+    """Table-safe text: no pipes or newlines break the row, no HTML or Markdown in a
+    field (a serial ``<img src=x onerror=...>``) is rendered."""
+    return markdown_text(text or "-")

@@ -1,4 +1,9 @@
-"""Terminal report: an aligned plain-text table, coloured only on a TTY."""
+"""Terminal report: an aligned plain-text table, coloured only on a TTY.
+
+Every field is passed through :func:`bench.safe_text.printable`: control characters in
+an operator name, a serial or a recording's metadata are shown as escapes, so they
+cannot clear the screen or print a fake verdict line.
+"""
 
 from __future__ import annotations
 
@@ -14,6 +19,7 @@ from bench.reports.formatting import (
     verdict_text,
 )
 from bench.run_record import RunRecord
+from bench.safe_text import printable
 from procedures.results import Outcome
 
 _COLOURS = {  # ANSI SGR codes
@@ -27,25 +33,26 @@ _HEADERS = ("procedure", "measurement", "value", "limit", "uncertainty", "verdic
 
 def render_terminal(record: RunRecord, colour: bool = False) -> str:
     """The report as text: run facts, the measurement table and the summary line."""
+    p = printable  # every field from outside the bench: no escape sequence reaches a terminal
     lines = [
-        f"DUT {record.dut.serial or '?'}  firmware {record.dut.identity or '?'}  "
-        f"strategy {record.dut.strategy or '?'}",
-        f"station {record.station.id or '(none)'}  "
-        f"operator {record.station.operator or '(not given)'}  "
-        f"clock {record.clock_mode or '?'}  spec {record.spec_hash[:12] or '?'}",
+        f"DUT {p(record.dut.serial or '?')}  firmware {p(record.dut.identity or '?')}  "
+        f"strategy {p(record.dut.strategy or '?')}",
+        f"station {p(record.station.id or '(none)')}  "
+        f"operator {p(record.station.operator or '(not given)')}  "
+        f"clock {p(record.clock_mode or '?')}  spec {p(record.spec_hash[:12] or '?')}",
     ]
     if record.recording_path:
-        lines.append(f"recording {record.recording_path}")
+        lines.append(f"recording {p(record.recording_path)}")
     lines.append("")
     rows: list[tuple[tuple[str, ...], Outcome]] = []
     for procedure in record.procedures:
         if not procedure.measurements:
-            rows.append(((procedure.name, "-", "-", "-", "-", procedure.outcome.value,
-                          procedure.reason), procedure.outcome))
+            rows.append(((p(procedure.name), "-", "-", "-", "-", procedure.outcome.value,
+                          p(procedure.reason)), procedure.outcome))
         for m in procedure.measurements:
-            rows.append(((procedure.name, m.name, format_value(m.value, m.unit),
-                          m.describe_limit(), format_uncertainty(m), verdict_text(m),
-                          m.reason), m.outcome))
+            rows.append(((p(procedure.name), p(m.name), p(format_value(m.value, m.unit)),
+                          p(m.describe_limit()), p(format_uncertainty(m)), verdict_text(m),
+                          p(m.reason)), m.outcome))
     widths = [len(h) for h in _HEADERS]
     for cells, _ in rows:
         widths = [max(w, len(c)) for w, c in zip(widths, cells, strict=True)]
@@ -64,7 +71,7 @@ def render_terminal(record: RunRecord, colour: bool = False) -> str:
     lines.append("  ".join("-" * w for w in widths))
     lines.extend(line(cells, outcome) for cells, outcome in rows)
     lines.append("")
-    summary = summary_line(record)
+    summary = p(summary_line(record))
     lines.append(_paint(summary, record.outcome) if colour else summary)
     return "\n".join(lines) + "\n"
 

@@ -12,6 +12,7 @@ from drivers.codec import Codec, Receiver, Transmitter
 from virtual_hw.embedded import EmbeddedActuator, start_embedded
 from virtual_hw.ideal_model import build_ideal_drive
 from virtual_hw.socketcand_server import (
+    MalformedFrame,
     SocketcandError,
     SocketcandServer,
     frame_to_text,
@@ -99,7 +100,8 @@ def test_text_round_trip() -> None:
     assert frame_to_text(msg) == "< frame 020 12.500000 00AB07 >"
     parsed = text_to_frame("< send 20 3 0 ab 7 >")
     assert parsed is not None and bytes(parsed.data) == bytes([0, 0xAB, 7])
-    assert text_to_frame("< send 20 2 0 ab 7 >") is None  # DLC does not match
+    with pytest.raises(MalformedFrame, match="DLC"):
+        text_to_frame("< send 20 2 0 ab 7 >")  # DLC does not match
     assert text_to_frame("< echo >") is None
 
 
