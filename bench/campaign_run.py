@@ -30,6 +30,7 @@ from bench.campaign_progress import CampaignProgress
 from bench.campaign_target import TargetSession
 from bench.errors import RecordingError, RunBroken
 from bench.run_record import RunRecord
+from bench.safe_text import without_traceback
 from drivers.protocol import BenchState, DriveState
 
 _SAFE_STATES = (DriveState.DISABLED, DriveState.FAULT)
@@ -68,14 +69,20 @@ def _finish_recording(recorder: Any) -> str | None:
     return failure
 
 
-def _broken_run_text(failure: str, path: Path, stopped_at_us: int) -> str:
+def _broken_run_text(failure: str, path: Path, stopped_at_us: int, *,
+                     stopped_early: bool) -> str:
+    """Why a run with a failed recording ends with exit 3, and what is left of it."""
     try:
         size = f"{path.stat().st_size} bytes"
     except OSError:
         size = "its size unknown"
-    return (f"{failure}; the run was stopped at drive time {stopped_at_us / 1e6:.3f} s and "
-            "the drive disabled (a failed disable is reported above); what was written is "
-            f"kept in {path} ({size}; `bench inspect` and `bench recover` read it)")
+    at = f"drive time {stopped_at_us / 1e6:.3f} s"
+    when = (f"the run was stopped there, at {at}," if stopped_early
+            else f"the recorder reported it only when the procedures had ended ({at}; it "
+                 "writes behind the run), and the run was stopped then,")
+    return (f"{failure}; {when} the drive disabled (a failed disable is reported above); "
+            f"nothing was scored; what was written is kept in {path} ({size}; `bench inspect` "
+            "and `bench recover` read it)")
 
 
 def wait_for_drive(client: Any, timeout_s: float = FIRST_CONTACT_TIMEOUT_S,
@@ -141,6 +148,7 @@ class CampaignRun:
         self._path: Path | None = None
         self._identity: Any = None
         self._dut_written = False
+        self._stopping = False
         error = ""
         aborted = False
         try:
@@ -163,11 +171,12 @@ class CampaignRun:
                     client.close()
                     self.progress.attach_client(None)
                 raise
-            error = f"{type(exc).__name__}: {exc}"
+            error = without_traceback(f"{type(exc).__name__}: {exc}")
         with self.guard.shielded():
             recorder = self._recorder
             failure: str | None = None
             stopped_at_us = client.drive_time_us
+            self._stopping = True  # the stop itself is never cut short by the recorder
             try:
                 if recorder is not None and self._path is not None:
                     self._stop_safely(client, _StoppingRecorder(recorder), error, aborted)
@@ -179,7 +188,8 @@ class CampaignRun:
             if recorder is None or self._path is None:  # aborted before anything was recorded
                 raise RunAborted(error or "aborted")
             if failure is not None:  # a write failed: stopped there, nothing to score
-                raise RunBroken(_broken_run_text(failure, self._path, stopped_at_us))
+                raise RunBroken(_broken_run_text(failure, self._path, stopped_at_us,
+                                                 stopped_early=bool(error or aborted)))
             return self._score_and_report(self._path, aborted, error)
 
     # -- driving -----------------------------------------------------------------
@@ -373,7 +383,10 @@ class CampaignRun:
 
     def _check_recording(self) -> None:
         """Stop the run at the first failed write of the recording (a full disk): the
-        recorder keeps no more frames, so driving on would only make unrecorded motion."""
+        recorder keeps no more frames, so driving on would only make unrecorded motion.
+        A recorder error met by an event or a metadata record stops it the same way."""
         recorder = self._recorder
-        if recorder is not None and (failure := recorder.failure) is not None:
+        if self._stopping or recorder is None:
+            return
+        if (failure := recorder.failure) is not None:
             raise RunBroken(failure)

@@ -17,7 +17,7 @@ import click
 
 from bench import __version__
 from bench.exit_codes import ExitCode
-from bench.safe_text import printable
+from bench.safe_text import printable, without_traceback
 
 _COMMANDS_PACKAGE = "bench.commands"
 
@@ -60,12 +60,12 @@ class ErrorReportingGroup(click.Group):
             if debug:
                 raise
             code = ExitCode.USAGE if isinstance(exc, usage_errors()) else ExitCode.ERROR
-            click.echo(f"error: {printable(exc)}", err=True)
+            click.echo(f"error: {printable(without_traceback(str(exc)))}", err=True)
             ctx.exit(int(code))
         except OSError as exc:
             if debug:
                 raise
-            click.echo(f"error: {printable(exc)}", err=True)
+            click.echo(f"error: {printable(without_traceback(str(exc)))}", err=True)
             ctx.exit(int(self.os_error_code))
 
 

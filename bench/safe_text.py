@@ -10,6 +10,7 @@ run script in a rendered Markdown report. Each output format uses one function h
   (``\\x1b``, ``\\u202e``), so what was there can still be seen and nothing acts on it.
 - :func:`xml_text` for XML 1.0: characters XML 1.0 forbids become the same visible
   escapes (ElementTree escapes ``<`` and ``&`` itself).
+- :func:`without_traceback` for error messages of libraries that embed a traceback.
 - :func:`markdown_text` for Markdown (GitHub, GitLab): HTML is escaped, characters that
   would start Markdown formatting are backslash-escaped, pipes and line breaks cannot
   break a table row.
@@ -61,6 +62,16 @@ def printable(text: object, *, keep_newlines: bool = False) -> str:
     return "".join(out)
 
 
+_TRACEBACK = "Traceback (most recent call last):"
+
+
+def without_traceback(text: str) -> str:
+    """``text`` up to a Python traceback embedded in it (python-can puts one into some of
+    its error messages, e.g. ``CanError("Failed to receive: ... Traceback ...")``)."""
+    head, found, _ = text.partition(_TRACEBACK)
+    return head.rstrip() if found else text
+
+
 def xml_text(text: str) -> str:
     """``text`` with the characters XML 1.0 forbids (most C0 controls, lone surrogates,
     U+FFFE/U+FFFF) as visible escapes; tab, newline and carriage return stay."""
@@ -74,4 +85,4 @@ def markdown_text(text: object) -> str:
     return _EDGE_UNDERSCORE.sub(r"\\_", value.translate(_MARKDOWN_TABLE))
 
 
-__all__ = ["markdown_text", "printable", "xml_text"]
+__all__ = ["markdown_text", "printable", "without_traceback", "xml_text"]

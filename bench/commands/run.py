@@ -18,10 +18,12 @@ _REPORT_DEFAULT = "terminal,json,junit,html,md"
 # stream reassembly, not a fault); without a logging setup it floods stderr.
 _SOCKETCAND_LOGGER = "can.interfaces.socketcand.socketcand"
 _SOCKETCAND_NOISE = "Got incomplete message"
-# python-can's periodic sender logs a send error with its traceback (log.exception) before
-# it calls the drive client's error handler, which reports it in one line ("heartbeat send
-# failed ..."): a bus that went away (a killed socketcand server) must not print a traceback
-_CYCLIC_SEND_LOGGER = "can.broadcastmanager"
+# When a socketcand server goes away, python-can logs the error with a traceback before it
+# raises (its receive: "Failed to receive: ... Traceback ...") or calls the drive client's
+# error handler (its periodic sender: log.exception); the bench reports both in one line
+# ("heartbeat send failed ...", "CAN bus receive failed ..."), so no traceback is printed
+_SOCKETCAND_RECEIVE_ERROR = "Failed to receive"
+_CYCLIC_SEND_LOGGER = "can.bcm"  # can/broadcastmanager.py
 
 
 @contextmanager
@@ -29,7 +31,7 @@ def _quiet_python_can_noise() -> Iterator[None]:
     import logging
 
     def keep_reassembly(record: logging.LogRecord) -> bool:
-        return not str(record.msg).startswith(_SOCKETCAND_NOISE)
+        return not str(record.msg).startswith((_SOCKETCAND_NOISE, _SOCKETCAND_RECEIVE_ERROR))
 
     def keep_cyclic(record: logging.LogRecord) -> bool:
         error = record.exc_info[1] if record.exc_info else None
