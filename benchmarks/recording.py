@@ -123,6 +123,7 @@ def main() -> None:
         t_rec = t_blf = t_read = float("inf")
         samples = decoded_frames = 0
         for _ in range(max(1, args.repeat)):
+            mcap_path.unlink(missing_ok=True)  # the recorder never writes over a file
             t_rec = min(t_rec, bench_recorder(frames, mcap_path))
             t_blf = min(t_blf, bench_blf(frames, blf_path))
             elapsed, samples, decoded_frames = bench_reader(mcap_path)
