@@ -9,26 +9,27 @@ A station file is TOML (see docs/station.example.toml)::
     [bus]                           # optional; absent: python-can's own configuration
     interface = "pcan"              # any python-can interface name
     channel = "PCAN_USBBUS1"        # string or integer
-    bitrate = 1000000               # positive integer, bit/s
+    bitrate = 1000000               # integer, bit/s, 10 kbit/s .. 1 Mbit/s (classic CAN)
     [bus.kwargs]                    # optional extra keyword arguments of the interface
     receive_own_messages = false    # values: string, integer, float or boolean
 
     [limits]                        # optional CommandLimits overrides for this DUT
-    frequency_min_hz = 19.0         # working band, Hz (0 < min < max)
-    frequency_max_hz = 23.0
-    eccentric_moment_kg_m = 0.02    # m r of one eccentric wheel, kg m (> 0)
+    frequency_min_hz = 19.0         # working band, Hz (0 < min < max <= the DBC's
+    frequency_max_hz = 23.0         #   ForceCommand.Frequency maximum, 32.767 Hz)
+    eccentric_moment_kg_m = 0.02    # m r of one eccentric wheel, kg m (1e-4 .. 1)
 
     [spec_overrides]                # optional, free-form name -> number, for the scorer
     "amplitude.steady_state_error_pct" = 5.0
 
 Unknown keys are refused (a typo must not silently fall back to a default).
-Every validation error is a :class:`drivers.errors.ConfigError` naming the
+The rules of each key (drivers/toml_schema.py) are declared below, with the reason
+of each range; arrays and tables nested deeper than ``toml_schema.MAX_NESTING`` are
+refused. Every validation error is a :class:`drivers.errors.ConfigError` naming the
 file, the key, what was expected and what was given.
 """
 
 from __future__ import annotations
 
-import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import dataclass, field, fields
@@ -38,7 +39,9 @@ from typing import Any
 
 from drivers.bus import BusConfig, BusKwargValue
 from drivers.errors import ConfigError
+from drivers.input_ranges import protocol_bounds
 from drivers.limits import CommandLimits
+from drivers.toml_schema import InputError, Keys, Number, Text, loads, reraise_as
 
 _TOP_KEYS = ("station_id", "dut_serial", "operator", "bus", "limits", "spec_overrides")
 _BUS_KEYS = ("interface", "channel", "bitrate", "kwargs")
@@ -78,73 +81,64 @@ class Station:
         }
 
 
-class _Checker:
-    """Validation helpers that name the source file and the key."""
-
-    def __init__(self, source: str) -> None:
-        self.source = source
-
-    def fail(self, key: str, expected: str, value: Any) -> ConfigError:
-        return ConfigError(
-            f"station file {self.source}: {key}: expected {expected}, but got {value!r}"
-        )
-
-    def table(self, key: str, value: Any, allowed: tuple[str, ...] | None) -> Mapping[str, Any]:
-        if not isinstance(value, Mapping):
-            raise self.fail(key, "a table", value)
-        if allowed is not None:
-            for name in value:
-                if name not in allowed:
-                    where = f"{key}.{name}" if key else name
-                    raise self.fail(where, f"one of the keys {', '.join(allowed)}", name)
-        return value
-
-    def string(self, key: str, value: Any, *, required: bool = False) -> str | None:
-        if value is None and not required:
-            return None
-        if not isinstance(value, str) or (required and not value.strip()):
-            raise self.fail(key, "a non-empty string" if required else "a string", value)
-        return value
-
-    def number(self, key: str, value: Any, *, positive: bool = False) -> float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise self.fail(key, "a number", value)
-        number = float(value)
-        if not math.isfinite(number):
-            raise self.fail(key, "a finite number", value)
-        if positive and number <= 0:
-            raise self.fail(key, "a number > 0", value)
-        return number
+# What each key may hold (drivers/toml_schema.py rules); ranges with their reasons.
+_TOP = Keys(optional=_TOP_KEYS, per_key=True)
+_BUS = Keys(optional=_BUS_KEYS, per_key=True)
+_LIMITS = Keys(optional=_LIMIT_KEYS, per_key=True)
+_TABLE = Keys(free=True)
+_ID = Text(non_empty=True)
+_TEXT = Text()
+# Classic CAN runs at 10 kbit/s .. 1 Mbit/s (ISO 11898); the protocol is designed for
+# 1 Mbit/s, and its periodic traffic needs a fast bus (bench busload).
+_BITRATE = Number("a positive integer (bit/s)", ">0", 10_000, 1_000_000, unit="bit/s",
+                  why="classic CAN bit rates", integer=True)
+_OVERRIDE = Number("a number", non_finite="a finite number")
+# m r of one eccentric wheel: 1e-4 .. 1 kg m (0.02 nominal). Beyond 1 kg m, 4 m r w^2 is
+# over 14 kN at 19 Hz, many times what a ForceCommand can carry (3276.7 N), so the
+# station's limit would limit nothing; below 1e-4 kg m no Table 4 force (300 N steps)
+# can be made anywhere in the band.
+_MOMENT = Number("a number > 0", ">0", 1e-4, 1.0, unit="kg m",
+                 why="an eccentric wheel whose 4 m r w^2 limit means something",
+                 non_finite="a finite number")
 
 
-def _parse_bus(check: _Checker, raw: Any) -> BusConfig:
-    table = check.table("bus", raw, _BUS_KEYS)
-    interface = check.string("bus.interface", table.get("interface"))
+def _frequency_rule() -> Number:
+    """The working band must be one a ForceCommand can carry (its Frequency field)."""
+    top = protocol_bounds().frequency_max_hz
+    return Number("a number > 0", ">0", 0.0, top, low_open=True, unit="Hz",
+                  why=f"the ForceCommand frequency field carries 0..{top:g} Hz",
+                  non_finite="a finite number")
+
+
+def _parse_bus(raw: Any) -> BusConfig:
+    table = _BUS.check(raw, "bus")
+    interface = _TEXT.check(table["interface"], "bus.interface") \
+        if "interface" in table else None
     channel = table.get("channel")
     if channel is not None and (isinstance(channel, bool) or not isinstance(channel, str | int)):
-        raise check.fail("bus.channel", "a string or an integer", channel)
-    bitrate = table.get("bitrate")
-    if bitrate is not None and (isinstance(bitrate, bool) or not isinstance(bitrate, int)
-                                or bitrate <= 0):
-        raise check.fail("bus.bitrate", "a positive integer (bit/s)", bitrate)
+        raise InputError("bus.channel", "a string or an integer", channel)
+    bitrate = _BITRATE.check_int(table["bitrate"], "bus.bitrate") if "bitrate" in table \
+        else None
     kwargs: dict[str, BusKwargValue] = {}
     if "kwargs" in table:
-        for name, value in check.table("bus.kwargs", table["kwargs"], None).items():
+        for name, value in _TABLE.check(table["kwargs"], "bus.kwargs").items():
             if not isinstance(value, str | int | float | bool):
-                raise check.fail(f"bus.kwargs.{name}",
-                                 "a string, integer, float or boolean", value)
+                raise InputError(f"bus.kwargs.{name}", "a string, integer, float or boolean",
+                                 value)
             kwargs[str(name)] = value
     return BusConfig(interface=interface, channel=channel, bitrate=bitrate, kwargs=kwargs)
 
 
-def _parse_limits(check: _Checker, raw: Any) -> CommandLimits:
-    table = check.table("limits", raw, _LIMIT_KEYS)
+def _parse_limits(raw: Any) -> CommandLimits:
+    table = _LIMITS.check(raw, "limits")
+    rules = {"frequency_min_hz": _frequency_rule(), "frequency_max_hz": _frequency_rule(),
+             "eccentric_moment_kg_m": _MOMENT}
     defaults = CommandLimits()
-    values = {name: check.number(f"limits.{name}", table[name], positive=True)
+    values = {name: rules[name].check(table[name], f"limits.{name}")
               if name in table else getattr(defaults, name) for name in _LIMIT_KEYS}
     limits = CommandLimits(**values)
     if not limits.frequency_min_hz < limits.frequency_max_hz:
-        raise check.fail(
+        raise InputError(
             "limits.frequency_max_hz",
             f"a frequency above limits.frequency_min_hz = {limits.frequency_min_hz:g} Hz",
             limits.frequency_max_hz,
@@ -154,21 +148,22 @@ def _parse_limits(check: _Checker, raw: Any) -> CommandLimits:
 
 def parse_station(data: Mapping[str, Any], source: str = "<memory>") -> Station:
     """Validate the contents of a station file (already parsed from TOML)."""
-    check = _Checker(source)
-    table = check.table("", data, _TOP_KEYS)
-    station_id = check.string("station_id", table.get("station_id"), required=True)
-    assert station_id is not None
-    bus = _parse_bus(check, table["bus"]) if "bus" in table else None
-    limits = _parse_limits(check, table["limits"]) if "limits" in table else CommandLimits()
-    overrides: dict[str, float] = {}
-    if "spec_overrides" in table:
-        for name, value in check.table("spec_overrides", table["spec_overrides"], None).items():
-            overrides[str(name)] = check.number(f"spec_overrides.{name}", value)
+    with reraise_as(ConfigError, f"station file {source}: "):
+        table = _TOP.check(data, "")
+        station_id = _ID.check(table.get("station_id"), "station_id")
+        bus = _parse_bus(table["bus"]) if "bus" in table else None
+        limits = _parse_limits(table["limits"]) if "limits" in table else CommandLimits()
+        overrides: dict[str, float] = {}
+        if "spec_overrides" in table:
+            for name, value in _TABLE.check(table["spec_overrides"], "spec_overrides").items():
+                overrides[str(name)] = _OVERRIDE.check(value, f"spec_overrides.{name}")
+        text = {key: _TEXT.check(table[key], key) if table.get(key) is not None else None
+                for key in ("dut_serial", "operator")}
     return Station(
         station_id=station_id,
         bus=bus,
-        dut_serial=check.string("dut_serial", table.get("dut_serial")),
-        operator=check.string("operator", table.get("operator")),
+        dut_serial=text["dut_serial"],
+        operator=text["operator"],
         limits=limits,
         spec_overrides=overrides,
         source=source,
@@ -186,7 +181,8 @@ def load_station(path: str | Path) -> Station:
     except (OSError, UnicodeDecodeError) as exc:
         raise ConfigError(f"station file {target}: cannot read it ({exc})") from exc
     try:
-        data = tomllib.loads(text)
+        with reraise_as(ConfigError, f"station file {target}: "):
+            data = loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"station file {target}: expected TOML, but got a syntax error "
                           f"({exc})") from exc

@@ -1,0 +1,91 @@
+"""Start-up cost of a validation library for the TOML inputs (issue 11 item 3, issue 14).
+
+For each candidate (msgspec, pydantic, cattrs, and the bench's own drivers.toml_schema),
+side by side in one run and interleaved (so machine load hits all alike):
+  * ``python -X importtime -c "import X"``: the cumulative import time of the package
+    as Python reports it (median of the runs, ms);
+  * the wall time of a fresh ``python -c "import X"`` less that of ``python -c "pass"``
+    (median, ms);
+and ``bench --help`` itself (wall time, and whether it imports any candidate: it must
+import none; issue 14 wants it under 0.2 s). Candidates that are not installed are
+reported as such (``pip install msgspec pydantic cattrs`` to compare them all; none of
+them is a dependency of the bench).
+
+    .venv/bin/python benchmarks/validation_import.py [--runs 15]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import statistics
+import subprocess
+import sys
+import time
+
+CANDIDATES = ("msgspec", "pydantic", "cattrs", "drivers.toml_schema")
+HELP_PROBE = (
+    "import sys\n"
+    "from bench.cli import cli\n"
+    "try:\n"
+    "    cli.main(['--help'], standalone_mode=False)\n"
+    "except SystemExit:\n"
+    "    pass\n"
+    "names = {m.split('.')[0] for m in sys.modules} | set(sys.modules)\n"
+    f"print(','.join(c for c in {CANDIDATES!r} if c in names), file=sys.stderr)\n"
+)
+
+
+def _wall(args: list[str]) -> tuple[float, str]:
+    start = time.perf_counter()
+    done = subprocess.run([sys.executable, *args], capture_output=True, text=True, check=True)
+    return time.perf_counter() - start, done.stderr
+
+
+def _importtime_ms(stderr: str, module: str) -> float:
+    """Cumulative import time of ``module`` from ``-X importtime`` output."""
+    for line in stderr.splitlines():
+        parts = [p.strip() for p in line.split("|")]
+        if len(parts) == 3 and parts[2] == module:
+            return int(parts[1]) / 1000.0
+    raise ValueError(f"expected {module} in the -X importtime output, but it is not there")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--runs", type=int, default=15)
+    args = parser.parse_args()
+    present = [c for c in CANDIDATES if importlib.util.find_spec(c.split(".")[0]) is not None]
+    missing = [c for c in CANDIDATES if c not in present]
+    baseline: list[float] = []
+    wall: dict[str, list[float]] = {c: [] for c in present}
+    cumulative: dict[str, list[float]] = {c: [] for c in present}
+    help_wall: list[float] = []
+    help_imports = ""
+    for _ in range(args.runs):
+        baseline.append(_wall(["-c", "pass"])[0])
+        for name in present:
+            seconds, _ = _wall(["-c", f"import {name}"])
+            wall[name].append(seconds)
+            _, stderr = _wall(["-X", "importtime", "-c", f"import {name}"])
+            cumulative[name].append(_importtime_ms(stderr, name))
+        seconds, help_imports = _wall(["-c", HELP_PROBE])
+        help_wall.append(seconds)
+    base = statistics.median(baseline)
+    print(f"{args.runs} runs each, interleaved; medians; python start-up {1000 * base:.1f} ms")
+    print(f"{'candidate':<22}{'-X importtime (ms)':>20}{'wall - start-up (ms)':>22}"
+          f"{'x drivers.toml_schema':>23}")
+    own = statistics.median(cumulative.get("drivers.toml_schema", [float("nan")]))
+    for name in present:
+        cum = statistics.median(cumulative[name])
+        extra = 1000 * (statistics.median(wall[name]) - base)
+        print(f"{name:<22}{cum:>20.1f}{extra:>22.1f}{cum / own:>23.1f}")
+    for name in missing:
+        print(f"{name:<22}{'not installed':>20}")
+    help_s = statistics.median(help_wall)
+    print(f"bench --help: {1000 * help_s:.0f} ms wall (target < 200 ms, limit 300 ms); "
+          f"candidates it imports: {help_imports.strip() or 'none'}")
+
+
+if __name__ == "__main__":
+    main()
