@@ -1,7 +1,8 @@
 """Declaring and checking parameter fields: unit, type and valid range.
 
 Parameter records are frozen dataclasses whose fields carry :func:`spec`
-metadata; :func:`coerce` checks one value against its field and raises
+metadata: the field's rule of drivers/toml_schema.py (a range with its reason, or a
+set of choices). :func:`coerce` checks one value against its field and raises
 :class:`~virtual_hw.errors.ParameterError` naming the key, the expected type and
 range, and the value given.
 """
@@ -9,10 +10,10 @@ range, and the value given.
 from __future__ import annotations
 
 import dataclasses
-import math
 import typing
 from typing import Any
 
+from drivers.toml_schema import Choice, InputError, Keys, Number, Text, reraise_as
 from virtual_hw.errors import ParameterError
 
 _MISSING: Any = dataclasses.MISSING
@@ -20,11 +21,11 @@ _MISSING: Any = dataclasses.MISSING
 
 def spec(unit: str, lo: float | None = None, hi: float | None = None, *,
          lo_open: bool = False, choices: tuple[Any, ...] | None = None,
-         default: Any = _MISSING, allow_inf: bool = False) -> Any:
+         default: Any = _MISSING, allow_inf: bool = False, why: str = "") -> Any:
     """A dataclass field with its unit and valid range (``lo``..``hi``, inclusive
-    unless ``lo_open``), or a set of ``choices``."""
+    unless ``lo_open``) and the reason for it, or a set of ``choices``."""
     metadata = {"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "choices": choices,
-                "allow_inf": allow_inf}
+                "allow_inf": allow_inf, "why": why}
     if default is _MISSING:
         return dataclasses.field(metadata=metadata)
     return dataclasses.field(default=default, metadata=metadata)
@@ -35,27 +36,21 @@ def field_types(cls: type) -> dict[str, Any]:
     return typing.get_type_hints(cls)
 
 
-def _expected(kind: str, meta: dict[str, Any]) -> str:
-    if meta.get("choices") is not None:
-        return f"one of {', '.join(repr(c) for c in meta['choices'])}"
-    parts = [kind]
-    lo, hi = meta.get("lo"), meta.get("hi")
-    if lo is not None and hi is not None:
-        parts.append(f"in {'(' if meta.get('lo_open') else '['}{lo:g}, {hi:g}]")
-    elif lo is not None:
-        parts.append(f"{'>' if meta.get('lo_open') else '>='} {lo:g}")
-    elif hi is not None:
-        parts.append(f"<= {hi:g}")
-    if meta.get("allow_inf"):
-        parts.append("or inf")
-    unit = meta.get("unit")
-    if unit:
-        parts.append(f"({unit})")
-    return " ".join(parts)
+def _number_rule(kind: str, meta: dict[str, Any], *, integer: bool) -> Number:
+    unit = meta.get("unit") or ""
+    return Number(f"{kind} ({unit})" if unit else kind, low=meta.get("lo"),
+                  high=meta.get("hi"), low_open=bool(meta.get("lo_open")), unit=unit,
+                  why=meta.get("why") or "", integer=integer,
+                  allow_inf=bool(meta.get("allow_inf")))
 
 
 def coerce(key: str, value: Any, hint: Any, meta: dict[str, Any]) -> Any:
     """Check ``value`` for the field ``key`` of type ``hint``; return it converted."""
+    with reraise_as(ParameterError):
+        return _coerce(key, value, hint, meta)
+
+
+def _coerce(key: str, value: Any, hint: Any, meta: dict[str, Any]) -> Any:
     optional = False
     args = typing.get_args(hint)
     if type(None) in args:
@@ -64,61 +59,36 @@ def coerce(key: str, value: Any, hint: Any, meta: dict[str, Any]) -> Any:
         hint = others[0] if len(others) == 1 else hint
     if optional and (value is None or (isinstance(value, str) and value.lower() == "none")):
         return None
-    kind = getattr(hint, "__name__", str(hint))
-    if optional:
-        kind = f"{kind} or 'none'"
-
-    def fail() -> ParameterError:
-        return ParameterError(f"{key}: expected {_expected(kind, meta)}, but got {value!r}")
-
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise fail()
-        out: Any = value
-    elif hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise fail()
-        out = value
-    elif hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise fail()
-        out = float(value)
-        if math.isnan(out) or (math.isinf(out) and not (meta.get("allow_inf") and out > 0)):
-            raise fail()
-    elif hint is str:
-        if not isinstance(value, str):
-            raise fail()
-        out = value
-    elif typing.get_origin(hint) is tuple:
-        item_types = typing.get_args(hint)
-        if not isinstance(value, list | tuple) or len(value) != len(item_types):
-            raise fail()
-        if not all(isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value):
-            raise fail()
-        out = tuple(value)
-    else:  # pragma: no cover - a field type the loader does not know
-        raise ParameterError(f"{key}: unsupported parameter type {hint!r}")
+    none = " or 'none'" if optional else ""
     choices = meta.get("choices")
-    if choices is not None and out not in choices:
-        raise fail()
-    if isinstance(out, int | float) and not isinstance(out, bool):
-        lo, hi = meta.get("lo"), meta.get("hi")
-        if lo is not None and (out < lo or (meta.get("lo_open") and out == lo)):
-            raise fail()
-        if hi is not None and out > hi:
-            raise fail()
-    return out
+    if choices is not None:
+        if hint is int:  # the type first: 1.0 is not the side 1
+            _number_rule("an integer", {}, integer=True).check(value, key)
+        return Choice(tuple(choices)).check(value, key)
+    if hint is bool:
+        return Choice((True, False)).check(value, key)
+    if hint is int:
+        return _number_rule(f"an integer{none}", meta, integer=True).check_int(value, key)
+    if hint is float:
+        return _number_rule(f"a number{none}", meta, integer=False).check(value, key)
+    if hint is str:
+        return Text().check(value, key)
+    if typing.get_origin(hint) is tuple:
+        size = len(typing.get_args(hint))
+        expected = f"a list of {size} whole numbers >= 0 ({meta.get('unit', '')})"
+        if (not isinstance(value, list | tuple) or len(value) != size or not all(
+                isinstance(v, int) and not isinstance(v, bool) and v >= 0 for v in value)):
+            raise InputError(key, expected, value)
+        return tuple(value)
+    raise ParameterError(f"{key}: unsupported parameter type {hint!r}")  # pragma: no cover
 
 
 def build(cls: type, table: dict[str, Any], section: str) -> Any:
     """Build the dataclass ``cls`` from a TOML table; unknown or missing keys are errors."""
     hints = field_types(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(table) - set(fields))
-    if unknown:
-        raise ParameterError(
-            f"{section}.{unknown[0]}: expected one of the keys of [{section}] "
-            f"({', '.join(sorted(fields))}), but got an unknown key")
+    with reraise_as(ParameterError):
+        Keys(optional=tuple(fields), per_key=True).check(table, section)
     kwargs: dict[str, Any] = {}
     for name, f in fields.items():
         key = f"{section}.{name}"

@@ -22,36 +22,49 @@ from typing import Any
 
 from drivers.limits import CommandLimits
 from drivers.protocol import Strategy
+from drivers.toml_schema import Keys, loads, reraise_as
 from virtual_hw.defects import Defects
 from virtual_hw.errors import ParameterError
 from virtual_hw.interface import LinkDefects
 from virtual_hw.parameter_spec import build, spec
 
-
-def _pos(unit: str, hi: float | None = None) -> Any:
-    return spec(unit, 0.0, hi, lo_open=True)
+_SECTION = Keys(free=True)  # each section is a table; build() checks its keys
 
 
-def _nonneg(unit: str, hi: float | None = None) -> Any:
-    return spec(unit, 0.0, hi)
+# Why each range (the ranges below; the reasons also stand in nominal.toml):
+_UNIT_SLIP = ("about two decades around the nominal value: outside it is a unit slip "
+              "(mH for H, g for kg), not an actuator of this class")
+_FRICTION = "from none to more than the motor's rated torque can overcome"
+_RATE = "the fixed-step model and the loop periods (whole multiples of simulation.step_us)"
+_MODE = ("the torsional mode sqrt(k (1/J_L + 1/(Z^2 J_m))) must stay resolved by the "
+         "fixed 50 us step (>= ~10 steps per period; nominal ~600 Hz)")
+
+
+def _pos(unit: str, lo: float, hi: float, why: str = _UNIT_SLIP) -> Any:
+    """A field > 0 that must lie in ``lo``..``hi`` (``lo`` 0: any value > 0 up to ``hi``)."""
+    return spec(unit, lo, hi, lo_open=lo == 0.0, why=why)
+
+
+def _nonneg(unit: str, hi: float, why: str = _FRICTION) -> Any:
+    return spec(unit, 0.0, hi, why=why)
 
 
 @dataclass(frozen=True)
 class MotorParameters:
     """PMSM of each side (q-axis model, i_d = 0 control)."""
 
-    resistance_ohm: float = _pos("ohm")
-    inductance_h: float = _pos("H")
-    pole_pairs: int = spec("pole pairs", 1, 100)
-    dc_link_v: float = _pos("V")
-    rated_torque_nm: float = _pos("N m")
-    flux_linkage_wb: float = _pos("Wb")
-    inertia1_kg_m2: float = _pos("kg m^2")
-    inertia2_kg_m2: float = _pos("kg m^2")
-    viscous1_nm_s_rad: float = _nonneg("N m s/rad")
-    viscous2_nm_s_rad: float = _nonneg("N m s/rad")
-    coulomb1_nm: float = _nonneg("N m")
-    coulomb2_nm: float = _nonneg("N m")
+    resistance_ohm: float = _pos("ohm", 1e-3, 10.0)
+    inductance_h: float = _pos("H", 1e-6, 1e-2)
+    pole_pairs: int = spec("pole pairs", 1, 100, why="motors of 1 to 100 pole pairs")
+    dc_link_v: float = _pos("V", 1.0, 1000.0)
+    rated_torque_nm: float = _pos("N m", 0.01, 100.0)
+    flux_linkage_wb: float = _pos("Wb", 1e-4, 1.0)
+    inertia1_kg_m2: float = _pos("kg m^2", 1e-6, 1.0)
+    inertia2_kg_m2: float = _pos("kg m^2", 1e-6, 1.0)
+    viscous1_nm_s_rad: float = _nonneg("N m s/rad", 1e-2)
+    viscous2_nm_s_rad: float = _nonneg("N m s/rad", 1e-2)
+    coulomb1_nm: float = _nonneg("N m", 1.0)
+    coulomb2_nm: float = _nonneg("N m", 1.0)
 
     @property
     def torque_constant_nm_a(self) -> float:
@@ -68,23 +81,23 @@ class MotorParameters:
 class LoadParameters:
     """Gear train and eccentric load of each side, on the load shaft."""
 
-    eccentric_mass_kg: float = _pos("kg")
-    eccentric_radius_m: float = _pos("m")
-    gravity_m_s2: float = _nonneg("m/s^2")
-    gear_ratio: float = _pos("motor turns per load turn")
-    inertia1_kg_m2: float = _pos("kg m^2")
-    inertia2_kg_m2: float = _pos("kg m^2")
-    backlash1_rad: float = _nonneg("rad (half gap)", 0.5)
-    backlash2_rad: float = _nonneg("rad (half gap)", 0.5)
-    mesh_stiffness1_nm_rad: float = _pos("N m/rad")
-    mesh_stiffness2_nm_rad: float = _pos("N m/rad")
-    mesh_damping1_nm_s_rad: float = _nonneg("N m s/rad")
-    mesh_damping2_nm_s_rad: float = _nonneg("N m s/rad")
-    viscous1_nm_s_rad: float = _nonneg("N m s/rad")
-    viscous2_nm_s_rad: float = _nonneg("N m s/rad")
-    coulomb1_nm: float = _nonneg("N m")
-    coulomb2_nm: float = _nonneg("N m")
-    coulomb_smoothing_rad_s: float = _pos("rad/s")
+    eccentric_mass_kg: float = _pos("kg", 0.0, 10.0)
+    eccentric_radius_m: float = _pos("m", 0.0, 0.5)
+    gravity_m_s2: float = _nonneg("m/s^2", 20.0, why="0 (no gravity) to 2 g")
+    gear_ratio: float = _pos("motor turns per load turn", 0.1, 100.0)
+    inertia1_kg_m2: float = _pos("kg m^2", 1e-5, 10.0)
+    inertia2_kg_m2: float = _pos("kg m^2", 1e-5, 10.0)
+    backlash1_rad: float = _nonneg("rad (half gap)", 0.5, why="a gap of at most 1 rad")
+    backlash2_rad: float = _nonneg("rad (half gap)", 0.5, why="a gap of at most 1 rad")
+    mesh_stiffness1_nm_rad: float = _pos("N m/rad", 100.0, 1e5, why=_MODE)
+    mesh_stiffness2_nm_rad: float = _pos("N m/rad", 100.0, 1e5, why=_MODE)
+    mesh_damping1_nm_s_rad: float = _nonneg("N m s/rad", 100.0, why=_UNIT_SLIP)
+    mesh_damping2_nm_s_rad: float = _nonneg("N m s/rad", 100.0, why=_UNIT_SLIP)
+    viscous1_nm_s_rad: float = _nonneg("N m s/rad", 0.1)
+    viscous2_nm_s_rad: float = _nonneg("N m s/rad", 0.1)
+    coulomb1_nm: float = _nonneg("N m", 10.0)
+    coulomb2_nm: float = _nonneg("N m", 10.0)
+    coulomb_smoothing_rad_s: float = _pos("rad/s", 0.0, 10.0)
 
     @property
     def eccentric_moment_kg_m(self) -> float:
@@ -94,37 +107,39 @@ class LoadParameters:
 
 @dataclass(frozen=True)
 class SensorParameters:
-    encoder_bits: int = spec("bits", 4, 24)
-    force_bandwidth_hz: float = _pos("Hz")
-    force_noise_n: float = _nonneg("N RMS")
-    current_noise_a: float = _nonneg("A RMS")
+    encoder_bits: int = spec("bits", 4, 24, why="absolute encoders of 4 to 24 bits")
+    force_bandwidth_hz: float = _pos(
+        "Hz", 100.0, 1e5, why="above the working band (a slower sensor measures its own lag)")
+    force_noise_n: float = _nonneg(
+        "N RMS", 100.0, why="up to the 100 N minimum-force limit of Table 4")
+    current_noise_a: float = _nonneg("A RMS", 5.0, why=_UNIT_SLIP)
 
 
 @dataclass(frozen=True)
 class FirmwareParameters:
     """Loop gains (paper Table 1 / Section V), rates, limits and fault thresholds."""
 
-    current_kp: float = _pos("V/A")
-    current_ki: float = _nonneg("V/(A s)")
-    speed_kp: float = _pos("A/(rad/s) electrical")
-    speed_ki: float = _nonneg("A/(rad/s s) electrical")
-    position_kp: float = _pos("1/s")
-    difference_kp: float = _pos("1/s")
-    current_rate_hz: float = _pos("Hz", 1e6)
-    speed_rate_hz: float = _pos("Hz", 1e6)
-    position_rate_hz: float = _pos("Hz", 1e6)
-    current_limit_a: float = _pos("A")
-    position_output_limit_rad_s: float = _pos("rad/s")
-    difference_output_limit_rad_s: float = _pos("rad/s")
-    over_current_a: float = _pos("A")
-    over_speed_rpm: float = _pos("rpm")
-    encoder_stuck_time_s: float = _pos("s")
-    encoder_check_min_speed_rad_s: float = _pos("rad/s")
+    current_kp: float = _pos("V/A", 0.0, 100.0)
+    current_ki: float = _nonneg("V/(A s)", 1e6, why=_UNIT_SLIP)
+    speed_kp: float = _pos("A/(rad/s) electrical", 0.0, 100.0)
+    speed_ki: float = _nonneg("A/(rad/s s) electrical", 1e6, why=_UNIT_SLIP)
+    position_kp: float = _pos("1/s", 0.0, 1e4)
+    difference_kp: float = _pos("1/s", 0.0, 1e4)
+    current_rate_hz: float = _pos("Hz", 0.0, 1e6, why=_RATE)
+    speed_rate_hz: float = _pos("Hz", 0.0, 1e6, why=_RATE)
+    position_rate_hz: float = _pos("Hz", 0.0, 1e6, why=_RATE)
+    current_limit_a: float = _pos("A", 0.0, 1000.0)
+    position_output_limit_rad_s: float = _pos("rad/s", 0.0, 1000.0)
+    difference_output_limit_rad_s: float = _pos("rad/s", 0.0, 1000.0)
+    over_current_a: float = _pos("A", 0.0, 1000.0)
+    over_speed_rpm: float = _pos("rpm", 0.0, 1e5)
+    encoder_stuck_time_s: float = _pos("s", 0.0, 10.0)
+    encoder_check_min_speed_rad_s: float = _pos("rad/s", 0.0, 1e4)
 
 
 @dataclass(frozen=True)
 class SimulationParameters:
-    step_us: int = spec("us", 1, 1000)
+    step_us: int = spec("us", 1, 1000, why="a divisor of the 1000 us telemetry period")
     default_strategy: str = spec("", choices=tuple(s.label for s in Strategy))
 
     @property
@@ -135,7 +150,7 @@ class SimulationParameters:
 @dataclass(frozen=True)
 class IdentityParameters:
     firmware_version: tuple[int, int, int] = spec("major, minor, patch")
-    serial_number: int = spec("", 0, 2**32 - 1)
+    serial_number: int = spec("", 0, 2**32 - 1, why="the Identity frame's 32-bit serial")
 
 
 @dataclass(frozen=True)
@@ -207,7 +222,8 @@ def _parse_override(text: str) -> tuple[str, str, Any]:
             f"{key}: expected a section of {', '.join(_ALL_SECTIONS)}, but got {section!r}")
     raw = raw.strip()
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
+        with reraise_as(ParameterError, f"{key}: "):
+            value = loads(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         value = raw  # a bare word, e.g. strategy names or "none"
     return section, name, value
@@ -243,7 +259,8 @@ def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -
     """
     file = Path(path) if path is not None else nominal_path()
     try:
-        data = tomllib.loads(file.read_text(encoding="utf-8"))
+        with reraise_as(ParameterError, f"{file}: "):
+            data = loads(file.read_text(encoding="utf-8"))
     except OSError as exc:
         raise ParameterError(f"{file}: expected a readable parameter file, but got {exc}") from exc
     except tomllib.TOMLDecodeError as exc:
@@ -253,7 +270,8 @@ def load_config(path: str | Path | None = None, overrides: Sequence[str] = ()) -
         raise ParameterError(
             f"{unknown[0]}: expected a section of {', '.join(_ALL_SECTIONS)}, but got an unknown "
             "section")
-    tables: dict[str, dict[str, Any]] = {s: dict(data.get(s, {})) for s in _ALL_SECTIONS}
+    with reraise_as(ParameterError):
+        tables = {s: dict(_SECTION.check(data.get(s, {}), s)) for s in _ALL_SECTIONS}
     for text in overrides:
         section, name, value = _parse_override(text)
         tables[section][name] = value
