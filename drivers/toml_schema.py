@@ -40,6 +40,7 @@ __all__ = [
     "InputError",
     "Keys",
     "Number",
+    "Sign",
     "Text",
     "loads",
     "reraise_as",
@@ -100,7 +101,8 @@ class Number:
 
     ``low``/``high`` bound the range (inclusive unless ``low_open``/``high_open``);
     ``why`` says why values outside it are refused. ``allow_inf``: +inf is allowed
-    (e.g. "forever"), beyond any ``high``. ``non_finite``: what to say of NaN or an
+    (e.g. "forever"), beyond any ``high``. ``magnitude``: the range bounds the absolute
+    value (a step up or down). ``non_finite``: what to say of NaN or an
     infinity when it differs from ``what`` (default: ``what``).
     """
 
@@ -115,10 +117,13 @@ class Number:
     integer: bool = False
     allow_inf: bool = False
     non_finite: str = ""
+    magnitude: bool = False
 
     def range_text(self) -> str:
         """The allowed range as text: "in (0, 60] s", ">= 0.001 s", "<= 60 s"."""
         unit = f" {self.unit}" if self.unit else ""
+        if self.magnitude:
+            return f"of magnitude {replace(self, magnitude=False).range_text()}"
         if self.low is not None and self.high is not None:
             return (f"in {'(' if self.low_open else '['}{_g(self.low)}, {_g(self.high)}"
                     f"{')' if self.high_open else ']'}{unit}")
@@ -151,6 +156,8 @@ class Number:
     def in_range(self, number: float) -> bool:
         if self.allow_inf and math.isinf(number):
             return True
+        if self.magnitude:
+            number = abs(number)
         if self.low is not None and (number < self.low
                                      or (self.low_open and number == self.low)):
             return False

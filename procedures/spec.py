@@ -16,7 +16,6 @@ from __future__ import annotations
 import functools
 import hashlib
 import importlib.resources
-import math
 import tomllib
 from collections.abc import Mapping
 from dataclasses import replace
@@ -24,6 +23,17 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any
 
+from drivers.input_ranges import protocol_bounds
+from drivers.toml_schema import (
+    Choice,
+    Flag,
+    InputError,
+    Keys,
+    Number,
+    Text,
+    loads,
+    reraise_as,
+)
 from procedures.errors import SpecError
 from procedures.results import Limit
 from procedures.spec_records import (
@@ -77,7 +87,8 @@ def load_spec(path: str | Path | None = None) -> Spec:
 def load_spec_bytes(raw: bytes, *, source: str) -> Spec:
     """Validate a spec from the bytes of its file (e.g. the one attached to a recording)."""
     try:
-        data = tomllib.loads(raw.decode("utf-8"))
+        with reraise_as(SpecError, f"spec file {source}: "):
+            data = loads(raw.decode("utf-8"))
     except (UnicodeDecodeError, tomllib.TOMLDecodeError) as exc:
         raise SpecError(f"spec file {source} is not valid TOML: {exc}") from exc
     return parse_spec(data, path=source, file_hash=hashlib.sha256(raw).hexdigest())
@@ -90,27 +101,28 @@ def apply_overrides(spec: Spec, overrides: Mapping[str, float]) -> Spec:
     limit_high, uncertainty (e.g. a station's calibrated sensor uncertainty).
     """
     procs = {p.name: p for p in spec.procedures}
-    for key, value in overrides.items():
-        parts = key.split(".")
-        where = f"overrides.{key}"
-        if len(parts) != 3 or parts[2] not in OVERRIDE_FIELDS:
-            raise SpecError(f"{where}: expected a key <procedure>.<measurement>.<field> with "
-                            f"field one of {', '.join(OVERRIDE_FIELDS)}, but got {key!r}")
-        number = _number(value, where)
-        proc = procs.get(parts[0]) or spec.procedure(parts[0])
-        meas = proc.measurement(parts[1])
-        try:
+    with reraise_as(SpecError):
+        for key, value in overrides.items():
+            parts = key.split(".")
+            where = f"overrides.{key}"
+            if len(parts) != 3 or parts[2] not in OVERRIDE_FIELDS:
+                raise InputError(where, "a key <procedure>.<measurement>.<field> with field "
+                                 f"one of {', '.join(OVERRIDE_FIELDS)}", key)
+            number = _NUMBER.check(value, where)
+            proc = procs.get(parts[0]) or spec.procedure(parts[0])
+            meas = proc.measurement(parts[1])
             if parts[2] == "uncertainty":
-                new = replace(meas, uncertainty=_nonnegative(number, where))
-            elif parts[2] == "limit_low":
-                new = replace(meas, limit=replace(meas.limit, low=number))
+                new = replace(meas, uncertainty=_NONNEGATIVE.check(number, where))
             else:
-                new = replace(meas, limit=replace(meas.limit, high=number))
-        except ValueError as exc:
-            raise SpecError(f"{where}: {exc}") from exc
-        _check_tur(new, f"spec.{meas.key}")
-        procs[proc.name] = replace(proc, measurements=tuple(
-            new if m.name == meas.name else m for m in proc.measurements))
+                low, high = meas.limit.low, meas.limit.high
+                low, high = (number, high) if parts[2] == "limit_low" else (low, number)
+                try:
+                    new = replace(meas, limit=replace(meas.limit, low=low, high=high))
+                except ValueError as exc:  # the Limit record's own checks
+                    raise SpecError(f"{where}: {exc}") from exc
+            _check_tur(new, f"spec.{meas.key}")
+            procs[proc.name] = replace(proc, measurements=tuple(
+                new if m.name == meas.name else m for m in proc.measurements))
     merged = dict(spec.overrides)
     merged.update({k: float(v) for k, v in overrides.items()})
     return replace(spec, procedures=tuple(procs[p.name] for p in spec.procedures),
@@ -118,109 +130,121 @@ def apply_overrides(spec: Spec, overrides: Mapping[str, float]) -> Spec:
 
 
 # -- validation -----------------------------------------------------------------------
-def _fmt(value: Any) -> str:
-    return repr(value) if isinstance(value, str) else f"{value!r}"
+# The rules of each key (drivers/toml_schema.py); ranges with their reasons are declared
+# here and explained in table4.toml. Functions give the ranges that depend on the DBC
+# (drivers.input_ranges) or on other keys of the file.
+_NUMBER = Number("a finite number")
+_POSITIVE = Number("a positive number", ">0")
+_NONNEGATIVE = Number("a number >= 0", ">=0")
+_NON_ZERO = Number("a non-zero number", "!=0")
+_FLAG = Flag()
+_TEXT = Text(non_empty=True)
+_MIN_FILL = Number("a positive number", ">0", 0.0, 1.0, low_open=True,
+                   why="a fraction of the expected samples")
+_REJECTED = Number("a whole number of frames >= 0", ">=0", 0, 1000, unit="frames",
+                   why="a count per span; beyond 1000 (a 2 s span holds ~4,600 frames "
+                       "from the drive) it no longer catches a failing link",
+                   integer=True)
+_RELATIVE_WORSE_BY = Number("a positive number", ">0", 0.0, 1.0, low_open=True,
+                            why="a fraction of the baseline's magnitude, at most 100 %")
+_MIN_SPAN_PERIODS = 10  # a span holds at least this many telemetry samples
+_HEAD = Keys(("name", "rated_frequency_hz", "band_low_hz", "band_high_hz"),
+             ("title", "source"))
+_TOP = Keys(("spec", "procedures"), ("analysis",))
+_ANALYSIS = Keys((), ("min_fill", "max_gap_s", "harmonics", "max_rejected_frames"))
+_PROCEDURE = Keys(("measurements",), ("description", "parameters"))
+_LIMIT = Keys(("unit",), ("low", "high", "informational"))
+_BAND = Keys(("half_width", "center"), ("unit",))
+_REGRESSION = Keys(("worse_by",), ("unit", "relative"))
+_PARAMETERS = Keys(free=True)
 
 
-def _keys(table: Any, where: str, required: tuple[str, ...], optional: tuple[str, ...]
-          ) -> Mapping[str, Any]:
-    if not isinstance(table, Mapping):
-        raise SpecError(f"{where}: expected a table, but got {_fmt(table)}")
-    valid = required + optional
-    unknown = sorted(set(table) - set(valid))
-    if unknown:
-        raise SpecError(f"{where}: unknown key(s) {', '.join(unknown)}; expected keys: "
-                        f"{', '.join(sorted(valid))}")
-    missing = [k for k in required if k not in table]
-    if missing:
-        raise SpecError(f"{where}: missing required key(s) {', '.join(missing)}")
-    return table
+def _frequency_rule() -> Number:
+    top = protocol_bounds().frequency_max_hz
+    return Number("a positive number", ">0", 0.0, top, low_open=True, unit="Hz",
+                  why=f"the ForceCommand frequency field carries 0..{top:g} Hz")
 
 
-def _number(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-        raise SpecError(f"{where}: expected a finite number, but got {_fmt(value)}")
-    return float(value)
+def _max_gap_rule(band_high_hz: float) -> Number:
+    period = protocol_bounds().telemetry_period_s
+    return Number("a positive number", ">0", period, 0.5 / band_high_hz, unit="s",
+                  why=f"at least the {1000 * period:g} ms telemetry period (else every "
+                      "sample step is a hole); at most half a period at the top of the "
+                      "band (a longer hole leaves a window's fit undetermined)")
 
 
-def _positive(value: Any, where: str) -> float:
-    if (isinstance(value, bool) or not isinstance(value, int | float)
-            or not math.isfinite(value) or value <= 0):
-        raise SpecError(f"{where}: expected a positive number, but got {_fmt(value)}")
-    return float(value)
+def _window_rule(band_low_hz: float, span_length_s: float) -> Number:
+    return Number("a positive number", ">0", 1.0 / band_low_hz, span_length_s, unit="s",
+                  why="at least one period at the bottom of the working band (a fit over "
+                      "less cannot tell amplitude from offset); at most the span length")
 
 
-def _nonnegative(value: Any, where: str) -> float:
-    number = _number(value, where)
-    if number < 0:
-        raise SpecError(f"{where}: expected a number >= 0, but got {_fmt(value)}")
-    return number
-
-
-def _text(value: Any, where: str) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise SpecError(f"{where}: expected a non-empty string, but got {_fmt(value)}")
-    return value
-
-
-def _flag(value: Any, where: str) -> bool:
-    if not isinstance(value, bool):
-        raise SpecError(f"{where}: expected true or false, but got {_fmt(value)}")
-    return value
+def _hop_rule(window_s: float) -> Number:
+    period = protocol_bounds().telemetry_period_s
+    return Number("a positive number", ">0", period, window_s, unit="s",
+                  why=f"at least the {1000 * period:g} ms telemetry period (a shorter hop "
+                      "repeats windows without end); at most window_s (no sample unfitted)")
 
 
 def _choice(value: Any, where: str, choices: tuple[str, ...]) -> str:
-    if value not in choices:
-        raise SpecError(f"{where}: expected one of {', '.join(choices)}, but got {_fmt(value)}")
-    return str(value)
+    return str(Choice(choices).check(value, where))
 
 
 def _span(value: Any, where: str) -> tuple[float, float]:
     if not isinstance(value, list) or len(value) != 2:
-        raise SpecError(f"{where}: expected [start, end] in seconds, but got {_fmt(value)}")
-    start, end = (_number(v, f"{where}[{i}]") for i, v in enumerate(value))
+        raise InputError(where, "[start, end] in seconds", value)
+    start, end = (_NUMBER.check(v, f"{where}[{i}]") for i, v in enumerate(value))
     if start < 0 or end <= start:
-        raise SpecError(f"{where}: expected 0 <= start < end, but got {_fmt(value)}")
+        raise InputError(where, "0 <= start < end", value)
+    shortest = _MIN_SPAN_PERIODS * protocol_bounds().telemetry_period_s
+    if end - start < shortest:
+        raise InputError(where, f"a span of at least {shortest:g} s ({_MIN_SPAN_PERIODS} "
+                                "telemetry samples: fewer are not a measurement)", value)
     return start, end
 
 
 def _harmonics(value: Any, where: str) -> tuple[int, ...]:
     if not isinstance(value, list) or not all(
             isinstance(h, int) and not isinstance(h, bool) and 2 <= h <= 10 for h in value):
-        raise SpecError(f"{where}: expected a list of harmonic orders 2..10, but got "
-                        f"{_fmt(value)}")
+        raise InputError(where, "a list of harmonic orders 2..10", value)
     return tuple(sorted(set(value)))
 
 
 def _signal_name(value: Any, where: str) -> str:
-    text = _text(value, where)
+    text = _TEXT.check(value, where)
     if text.count(".") != 1 or not all(text.split(".")):
-        raise SpecError(f"{where}: expected 'Message.Signal' of the DBC, but got {_fmt(value)}")
+        raise InputError(where, "'Message.Signal' of the DBC", value)
     return text
 
 
 def parse_spec(data: Mapping[str, Any], *, path: str = "<memory>", file_hash: str = "") -> Spec:
     """Validate a parsed TOML document into a :class:`Spec`."""
-    top = _keys(data, "spec file", ("spec", "procedures"), ("analysis",))
-    head = _keys(top["spec"], "spec.spec", ("name", "rated_frequency_hz", "band_low_hz",
-                                             "band_high_hz"), ("title", "source"))
-    low = _positive(head["band_low_hz"], "spec.spec.band_low_hz")
-    high = _positive(head["band_high_hz"], "spec.spec.band_high_hz")
-    rated = _positive(head["rated_frequency_hz"], "spec.spec.rated_frequency_hz")
+    with reraise_as(SpecError):
+        return _parse_spec(data, path, file_hash)
+
+
+def _parse_spec(data: Mapping[str, Any], path: str, file_hash: str) -> Spec:
+    top = _TOP.check(data, "spec file")
+    head = _HEAD.check(top["spec"], "spec.spec")
+    frequency = _frequency_rule()
+    low = frequency.check(head["band_low_hz"], "spec.spec.band_low_hz")
+    high = frequency.check(head["band_high_hz"], "spec.spec.band_high_hz")
+    rated = frequency.check(head["rated_frequency_hz"], "spec.spec.rated_frequency_hz")
     if not low < high:
-        raise SpecError(f"spec.spec.band_high_hz: expected above band_low_hz {low:g}, "
-                        f"but got {high:g}")
+        raise InputError("spec.spec.band_high_hz", f"above band_low_hz {low:g}", None,
+                         given=f"{high:g}")
     if not low <= rated <= high:
-        raise SpecError(f"spec.spec.rated_frequency_hz: expected inside the working band "
-                        f"{low:g}..{high:g} Hz, but got {rated:g}")
-    analysis = _analysis(top.get("analysis", {}))
+        raise InputError("spec.spec.rated_frequency_hz",
+                         f"inside the working band {low:g}..{high:g} Hz", None,
+                         given=f"{rated:g}")
+    analysis = _analysis(top.get("analysis", {}), high)
     procs_raw = top["procedures"]
     if not isinstance(procs_raw, Mapping) or not procs_raw:
-        raise SpecError("spec.procedures: expected a table of procedures, but got "
-                        f"{_fmt(procs_raw)}")
-    procedures = tuple(_procedure(name, table, analysis) for name, table in procs_raw.items())
+        raise InputError("spec.procedures", "a table of procedures", procs_raw)
+    procedures = tuple(_procedure(name, table, analysis, (low, high))
+                       for name, table in procs_raw.items())
     procedures = tuple(_bind_procedure(p, (low, high)) for p in procedures)
-    return Spec(name=_text(head["name"], "spec.spec.name"),
+    return Spec(name=_TEXT.check(head["name"], "spec.spec.name"),
                 title=str(head.get("title", "")), source=str(head.get("source", "")),
                 rated_frequency_hz=rated, band_low_hz=low, band_high_hz=high,
                 analysis=analysis, procedures=procedures, path=path, file_hash=file_hash)
@@ -247,16 +271,16 @@ def _bind_procedure(proc: ProcedureSpec, band_hz: tuple[float, float]) -> Proced
     for m in proc.measurements:
         decl = declared.get(m.name)
         if decl is None:
-            raise SpecError(f"spec.{m.key}: expected a measurement the procedure declares "
-                            f"({', '.join(declared)}), but got {m.name!r}")
+            raise InputError(f"spec.{m.key}", f"a measurement the procedure declares "
+                             f"({', '.join(declared)})", m.name)
         if m.unit != decl.unit:
-            raise SpecError(f"spec.{m.key}.limit.unit: expected {decl.unit!r} (the unit "
-                            f"the procedure reports), but got {m.unit!r}")
+            raise InputError(f"spec.{m.key}.limit.unit", f"{decl.unit!r} (the unit the "
+                             "procedure reports)", m.unit)
     missing = [d.name for d in cls.measurements
                if not d.optional and not proc.has_measurement(d.name)]
     if missing:
-        raise SpecError(f"{where}.measurements: missing required measurement(s) "
-                        f"{', '.join(missing)}")
+        raise InputError(f"{where}.measurements", "", None, text="missing required "
+                         f"measurement(s) {', '.join(missing)}")
     return replace(proc, stimulus=parameters_from_spec(cls.parameters_type, proc, band_hz))
 
 
@@ -266,158 +290,172 @@ def packaged_spec() -> Spec:
     return load_spec()
 
 
-def _analysis(table: Any) -> AnalysisSettings:
-    t = _keys(table, "spec.analysis", (), ("min_fill", "max_gap_s", "harmonics",
-                                           "max_rejected_frames"))
-    fill = _positive(t.get("min_fill", 0.8), "spec.analysis.min_fill")
-    if fill > 1:
-        raise SpecError(f"spec.analysis.min_fill: expected a fraction in (0, 1], but got {fill:g}")
+def _analysis(table: Any, band_high_hz: float) -> AnalysisSettings:
+    t = _ANALYSIS.check(table, "spec.analysis")
     defaults = AnalysisSettings()
-    rejected = t.get("max_rejected_frames", defaults.max_rejected_frames)
-    if isinstance(rejected, bool) or not isinstance(rejected, int) or rejected < 0:
-        raise SpecError("spec.analysis.max_rejected_frames: expected a whole number of "
-                        f"frames >= 0, but got {_fmt(rejected)}")
     return AnalysisSettings(
-        min_fill=fill, max_gap_s=_positive(t.get("max_gap_s", 0.02), "spec.analysis.max_gap_s"),
-        harmonics=_harmonics(t.get("harmonics", [2, 3]), "spec.analysis.harmonics"),
-        max_rejected_frames=rejected)
+        min_fill=_MIN_FILL.check(t.get("min_fill", defaults.min_fill), "spec.analysis.min_fill"),
+        max_gap_s=_max_gap_rule(band_high_hz).check(t.get("max_gap_s", defaults.max_gap_s),
+                                                    "spec.analysis.max_gap_s"),
+        harmonics=_harmonics(t.get("harmonics", list(defaults.harmonics)),
+                             "spec.analysis.harmonics"),
+        max_rejected_frames=_REJECTED.check_int(
+            t.get("max_rejected_frames", defaults.max_rejected_frames),
+            "spec.analysis.max_rejected_frames"))
 
 
-def _procedure(name: str, table: Any, analysis: AnalysisSettings) -> ProcedureSpec:
+def _procedure(name: str, table: Any, analysis: AnalysisSettings,
+               band_hz: tuple[float, float]) -> ProcedureSpec:
     where = f"spec.{name}"
-    t = _keys(table, where, ("measurements",), ("description", "parameters"))
+    t = _PROCEDURE.check(table, where)
     params: dict[str, float | tuple[float, ...]] = {}
-    raw_params = t.get("parameters", {})
-    if not isinstance(raw_params, Mapping):
-        raise SpecError(f"{where}.parameters: expected a table, but got {_fmt(raw_params)}")
+    raw_params = _PARAMETERS.check(t.get("parameters", {}), f"{where}.parameters")
     for key, value in raw_params.items():
         if isinstance(value, list):
-            params[key] = tuple(_number(v, f"{where}.parameters.{key}[{i}]")
+            params[key] = tuple(_NUMBER.check(v, f"{where}.parameters.{key}[{i}]")
                                 for i, v in enumerate(value))
         else:
-            params[key] = _number(value, f"{where}.parameters.{key}")
+            params[key] = _NUMBER.check(value, f"{where}.parameters.{key}")
     meas_raw = t["measurements"]
     if not isinstance(meas_raw, Mapping) or not meas_raw:
-        raise SpecError(f"{where}.measurements: expected a table of measurements, but got "
-                        f"{_fmt(meas_raw)}")
-    measurements = tuple(_measurement(name, m, v, analysis) for m, v in meas_raw.items())
+        raise InputError(f"{where}.measurements", "a table of measurements", meas_raw)
+    measurements = tuple(_measurement(name, m, v, analysis, band_hz)
+                         for m, v in meas_raw.items())
     return ProcedureSpec(name, str(t.get("description", "")), MappingProxyType(params),
                          measurements)
 
 
-_MEASUREMENT_REQUIRED = ("signal", "estimator", "span_s", "limit", "uncertainty", "regression")
-_MEASUREMENT_OPTIONAL = ("description", "minus", "metric", "fit", "harmonics", "window_s",
-                         "hop_s", "final_span_s", "band", "relative", "lag_correction",
-                         "nominal", "target", "period", "scale", "resolution", "remove_mean")
+_MEASUREMENT = Keys(
+    ("signal", "estimator", "span_s", "limit", "uncertainty", "regression"),
+    ("description", "minus", "metric", "fit", "harmonics", "window_s", "hop_s",
+     "final_span_s", "band", "relative", "lag_correction", "nominal", "target", "period",
+     "scale", "resolution", "remove_mean"))
 
 
-def _measurement(proc: str, name: str, table: Any, analysis: AnalysisSettings
-                 ) -> MeasurementSpec:
+def _measurement(proc: str, name: str, table: Any, analysis: AnalysisSettings,
+                 band_hz: tuple[float, float]) -> MeasurementSpec:
     where = f"spec.{proc}.{name}"
-    t = _keys(table, where, _MEASUREMENT_REQUIRED, _MEASUREMENT_OPTIONAL)
+    t = _MEASUREMENT.check(table, where)
     estimator = _choice(t["estimator"], f"{where}.estimator", ESTIMATORS)
     limit = _limit(t["limit"], f"{where}.limit")
     span = _span(t["span_s"], f"{where}.span_s")
     kw: dict[str, Any] = {}
     if estimator in _SINE_FIT_ESTIMATORS:
-        for key in ("metric", "window_s", "hop_s"):
-            if key not in t:
-                raise SpecError(f"{where}: missing required key {key} (estimator {estimator})")
-        kw["metric"] = _choice(t["metric"], f"{where}.metric", METRICS)
-        kw["window_s"] = _positive(t["window_s"], f"{where}.window_s")
-        kw["hop_s"] = _positive(t["hop_s"], f"{where}.hop_s")
-        if kw["hop_s"] > kw["window_s"]:
-            raise SpecError(f"{where}.hop_s: expected at most window_s {kw['window_s']:g}, "
-                            f"but got {kw['hop_s']:g}")
-        if kw["window_s"] > span[1] - span[0]:
-            raise SpecError(f"{where}.window_s: expected at most the span length "
-                            f"{span[1] - span[0]:g} s, but got {kw['window_s']:g}")
-        fit = _choice(t.get("fit", "four_parameter"), f"{where}.fit", FITS)
-        kw["four_parameter"] = fit == "four_parameter"
-        if kw["metric"] == "frequency" and not kw["four_parameter"]:
-            raise SpecError(f"{where}.fit: expected four_parameter for the frequency metric, "
-                            "but got three_parameter")
+        _sine_fit_settings(t, where, estimator, span, band_hz, kw)
     kw["harmonics"] = (_harmonics(t["harmonics"], f"{where}.harmonics") if "harmonics" in t
                        else analysis.harmonics)
     if estimator == "sine_fit_settling_time":
         if "band" not in t:
-            raise SpecError(f"{where}: missing required key band (estimator {estimator})")
+            raise InputError(where, "", None,
+                             text=f"missing required key band (estimator {estimator})")
         kw["band"] = _band(t["band"], f"{where}.band")
         if kw["band"].center == "final_value" and "final_span_s" not in t:
-            raise SpecError(f"{where}: missing required key final_span_s (band centred "
-                            "on the final value)")
+            raise InputError(where, "", None, text="missing required key final_span_s "
+                             "(band centred on the final value)")
+        length = span[1] - span[0]
+        if limit.high is not None and limit.high > length:
+            raise InputError(f"{where}.limit.high", f"at most the span length {length:g} s "
+                             "(a longer settling time cannot be measured, so the limit "
+                             "could never fail)", None, given=f"{limit.high:g}")
     if "final_span_s" in t:
         final = _span(t["final_span_s"], f"{where}.final_span_s")
         if final[0] < span[0] or final[1] > span[1]:
-            raise SpecError(f"{where}.final_span_s: expected inside span_s {list(span)}, "
-                            f"but got {list(final)}")
+            raise InputError(f"{where}.final_span_s", f"inside span_s {list(span)}",
+                             list(final))
         kw["final_span_s"] = final
     if "minus" in t:
         kw["minus"] = _signal_name(t["minus"], f"{where}.minus")
     for key in ("relative", "lag_correction", "remove_mean"):
         if key in t:
-            kw[key] = _flag(t[key], f"{where}.{key}")
-    for key in ("nominal", "target", "scale"):
+            kw[key] = _FLAG.check(t[key], f"{where}.{key}")
+    for key in ("nominal", "target"):
         if key in t:
-            kw[key] = _number(t[key], f"{where}.{key}")
+            kw[key] = _NUMBER.check(t[key], f"{where}.{key}")
+    if "scale" in t:  # 0 would turn every value into 0, a PASS of nothing
+        kw["scale"] = _NON_ZERO.check(t["scale"], f"{where}.scale")
     if "period" in t:
-        kw["period"] = _positive(t["period"], f"{where}.period")
+        kw["period"] = _POSITIVE.check(t["period"], f"{where}.period")
     if "resolution" in t:
-        kw["resolution"] = _nonnegative(t["resolution"], f"{where}.resolution")
+        kw["resolution"] = _NONNEGATIVE.check(t["resolution"], f"{where}.resolution")
     regression = _regression(t["regression"], f"{where}.regression", limit.unit)
     spec = MeasurementSpec(
         procedure=proc, name=name, description=str(t.get("description", "")),
         signal=_signal_name(t["signal"], f"{where}.signal"), estimator=estimator, limit=limit,
-        uncertainty=_nonnegative(t["uncertainty"], f"{where}.uncertainty"),
+        uncertainty=_NONNEGATIVE.check(t["uncertainty"], f"{where}.uncertainty"),
         regression=regression, span_s=span, **kw)
     _check_tur(spec, where)
     return spec
 
 
+def _sine_fit_settings(t: Mapping[str, Any], where: str, estimator: str,
+                       span: tuple[float, float], band_hz: tuple[float, float],
+                       kw: dict[str, Any]) -> None:
+    """metric, window_s, hop_s and fit of a sine-fit estimator, into ``kw``."""
+    for key in ("metric", "window_s", "hop_s"):
+        if key not in t:
+            raise InputError(where, "", None,
+                             text=f"missing required key {key} (estimator {estimator})")
+    kw["metric"] = _choice(t["metric"], f"{where}.metric", METRICS)
+    window = _POSITIVE.check(t["window_s"], f"{where}.window_s")
+    kw["window_s"] = _window_rule(band_hz[0], span[1] - span[0]).check(
+        window, f"{where}.window_s")
+    kw["hop_s"] = _hop_rule(kw["window_s"]).check(t["hop_s"], f"{where}.hop_s")
+    fit = _choice(t.get("fit", "four_parameter"), f"{where}.fit", FITS)
+    kw["four_parameter"] = fit == "four_parameter"
+    if kw["metric"] == "frequency" and not kw["four_parameter"]:
+        raise InputError(f"{where}.fit", "four_parameter for the frequency metric", None,
+                         given="three_parameter")
+
+
 def _limit(table: Any, where: str) -> Limit:
-    t = _keys(table, where, ("unit",), ("low", "high", "informational"))
-    low = _number(t["low"], f"{where}.low") if "low" in t else None
-    high = _number(t["high"], f"{where}.high") if "high" in t else None
+    t = _LIMIT.check(table, where)
+    low = _NUMBER.check(t["low"], f"{where}.low") if "low" in t else None
+    high = _NUMBER.check(t["high"], f"{where}.high") if "high" in t else None
     if low is None and high is None:
-        raise SpecError(f"{where}: expected a low or a high bound, but got neither")
+        raise InputError(where, "a low or a high bound", None, given="neither")
     if low is not None and high is not None and low >= high:
-        raise SpecError(f"{where}.high: expected above low {low:g}, but got {high:g}")
+        raise InputError(f"{where}.high", f"above low {low:g}", None, given=f"{high:g}")
     unit = t["unit"]
     if not isinstance(unit, str):
-        raise SpecError(f"{where}.unit: expected a string, but got {_fmt(unit)}")
-    informational = _flag(t.get("informational", False), f"{where}.informational")
+        raise InputError(f"{where}.unit", "a string", unit)
+    informational = _FLAG.check(t.get("informational", False), f"{where}.informational")
     return Limit(low=low, high=high, unit=unit, informational=informational)
 
 
 def _band(table: Any, where: str) -> Band:
-    t = _keys(table, where, ("half_width", "center"), ("unit",))
-    return Band(half_width=_positive(t["half_width"], f"{where}.half_width"),
+    t = _BAND.check(table, where)
+    return Band(half_width=_POSITIVE.check(t["half_width"], f"{where}.half_width"),
                 unit=str(t.get("unit", "")),
                 center=_choice(t["center"], f"{where}.center", BAND_CENTERS))
 
 
 def _regression(table: Any, where: str, unit: str) -> RegressionRule:
-    t = _keys(table, where, ("worse_by",), ("unit", "relative"))
-    relative = _flag(t.get("relative", False), f"{where}.relative")
-    worse_by = _positive(t["worse_by"], f"{where}.worse_by")
+    t = _REGRESSION.check(table, where)
+    relative = _FLAG.check(t.get("relative", False), f"{where}.relative")
+    rule = _RELATIVE_WORSE_BY if relative else _POSITIVE
+    worse_by = rule.check(t["worse_by"], f"{where}.worse_by")
     rule_unit = t.get("unit", unit)
     if not relative and rule_unit != unit:
-        raise SpecError(f"{where}.unit: expected the measurement's unit {unit!r} (or "
-                        f"relative = true), but got {_fmt(rule_unit)}")
+        raise InputError(f"{where}.unit", f"the measurement's unit {unit!r} (or "
+                         "relative = true)", rule_unit)
     return RegressionRule(worse_by=worse_by, relative=relative, unit=unit)
 
 
 def _check_tur(spec: MeasurementSpec, where: str) -> None:
     limit = spec.limit
     if limit.low is not None and limit.high is None and spec.nominal <= limit.low:
-        raise SpecError(f"{where}.nominal: expected the ideal value above the lower limit "
-                        f"{limit.low:g} (it defines the tolerance), but got {spec.nominal:g}")
+        raise InputError(f"{where}.nominal", f"the ideal value above the lower limit "
+                         f"{limit.low:g} (it defines the tolerance)", None,
+                         given=f"{spec.nominal:g}")
     tolerance = spec.tolerance
     if tolerance <= 0:
-        raise SpecError(f"{where}.limit: expected a limit beyond the nominal value "
-                        f"{spec.nominal:g}, but the tolerance is {tolerance:g}")
+        raise InputError(f"{where}.limit", f"a limit beyond the nominal value "
+                         f"{spec.nominal:g}", None, text=f"expected a limit beyond the "
+                         f"nominal value {spec.nominal:g}, but the tolerance is "
+                         f"{tolerance:g}")
     if spec.uncertainty * TEST_UNCERTAINTY_RATIO > tolerance * (1 + 1e-12):
-        raise SpecError(
-            f"{where}.uncertainty: expected at most a quarter of the tolerance "
-            f"{tolerance:g} {spec.unit} (4:1 test uncertainty ratio), but got "
-            f"{spec.uncertainty:g} {spec.unit} (ratio {tolerance / spec.uncertainty:.2g}:1)")
+        raise InputError(
+            f"{where}.uncertainty", f"at most a quarter of the tolerance {tolerance:g} "
+            f"{spec.unit} (4:1 test uncertainty ratio)", None,
+            given=f"{spec.uncertainty:g} {spec.unit} (ratio "
+                  f"{tolerance / spec.uncertainty:.2g}:1)")

@@ -17,24 +17,42 @@ with a shorter observation could only score ERROR).
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any, ClassVar
 
+from drivers.input_ranges import protocol_bounds
+from drivers.toml_schema import InputError, Keys, Number, Sign, reraise_as
 from procedures.errors import SpecError
 from procedures.spec_records import ProcedureSpec
 
-# What a field's value must be, by kind (the message's "expected ...").
+# Why the ranges (explained in table4.toml): a run stays bounded, and a step, an
+# amplitude or a phase is one the drive can be commanded and a measurement can see.
+_LONGEST_S = 60.0  # settle, observe, spin-up: 120 times the 0.5 s settling limit
+_BOUNDED = (f"a run stays bounded: at most {_LONGEST_S:g} s, 120 times the 0.5 s "
+            "settling limit of Table 4")
+_MOST_POINTS = 20  # test points of a band sweep
+_SMALLEST_AMPLITUDE_N = 100.0  # force at a commanded 0 N may be this much (Table 4)
+_PHASE_STEP_MARGIN_DEG = 10.0  # a phase step must move the phase by more than the 9 deg limit
+
+# What a field's value must be, by kind: the rule of its kind (its "expected ..." when
+# the value is not of the kind), and for some kinds a range (drivers/toml_schema.py).
 _KINDS: dict[str, str] = {
     "frequency": "a frequency > 0",
     "frequencies": "a non-empty list of frequencies > 0",
     "amplitude": "an amplitude >= 0",
-    "step": "a non-zero step",
+    "positive_amplitude": "an amplitude > 0",
+    "amplitude_step": "a non-zero step",
+    "frequency_step": "a non-zero step",
+    "phase_step": "a non-zero step",
     "angle": "a finite angle",
     "duration": "a duration >= 0",
     "positive_duration": "a duration > 0",
 }
+_SIGNS: dict[str, Sign] = {
+    "frequency": ">0", "frequencies": ">0", "amplitude": ">=0", "positive_amplitude": ">0",
+    "amplitude_step": "!=0", "frequency_step": "!=0", "phase_step": "!=0", "angle": "",
+    "duration": ">=0", "positive_duration": ">0"}
 
 
 def _param(unit: str, kind: str, doc: str) -> Any:
@@ -43,28 +61,56 @@ def _param(unit: str, kind: str, doc: str) -> Any:
     return field(metadata={"unit": unit, "kind": kind, "doc": doc})
 
 
-def _fmt(value: Any) -> str:
-    return repr(value)
+def _rule(kind: str, unit: str) -> Number:
+    """The rule of a field of ``kind``: its sign, and its range with the reason."""
+    bounds = protocol_bounds()
+    what = f"{_KINDS[kind]} ({unit})"
+    rule = Number(what, _SIGNS[kind], unit=unit)
+    if kind in ("duration", "positive_duration"):
+        return replace(rule, low=0.0, high=_LONGEST_S, low_open=kind != "duration",
+                       why=_BOUNDED)
+    if kind == "amplitude":
+        return replace(rule, low=0.0, high=bounds.amplitude_max_n,
+                       why="the ForceCommand amplitude field's range")
+    if kind == "positive_amplitude":
+        return replace(rule, low=_SMALLEST_AMPLITUDE_N, high=bounds.amplitude_max_n,
+                       why=f"above the {_SMALLEST_AMPLITUDE_N:g} N Table 4 allows at a "
+                           "commanded 0 N, so frequency and phase are those of the "
+                           "commanded force; at most the ForceCommand amplitude field")
+    if kind == "angle":
+        return replace(rule, low=0.0, high=bounds.phase_max_deg,
+                       why="the ForceCommand phase field's range")
+    if kind == "amplitude_step":
+        return replace(rule, low=10.0, high=bounds.amplitude_max_n, magnitude=True,
+                       why="a smaller step is lost in the force sensor's noise and "
+                           "uncertainty (5 N, table4.toml)")
+    if kind == "frequency_step":
+        return replace(rule, low=0.1, high=bounds.frequency_max_hz, magnitude=True,
+                       why="a smaller step's 5 % settling band is within a few times "
+                           "the frequency resolution of the fits")
+    return rule  # frequency (checked against the band), frequencies, phase_step
 
 
-def _is_number(value: Any) -> bool:
-    return (not isinstance(value, bool) and isinstance(value, int | float)
-            and math.isfinite(value))
-
-
-def _check_value(kind: str, value: Any) -> bool:
-    if kind == "frequencies":
-        return (isinstance(value, tuple | list) and len(value) > 0
-                and all(_is_number(v) and v > 0 for v in value))
-    if not _is_number(value):
-        return False
-    if kind in ("frequency", "positive_duration"):
-        return bool(value > 0)
-    if kind in ("amplitude", "duration"):
-        return bool(value >= 0)
-    if kind == "step":
-        return bool(value != 0)
-    return True  # angle: any finite number
+def _check_field(kind: str, unit: str, value: Any, key: str) -> Any:
+    """``value`` of a field of ``kind`` converted, or :class:`InputError`."""
+    rule = _rule(kind, unit)
+    if kind != "frequencies":
+        number = rule.check(value, key)
+        if kind == "phase_step":
+            wrapped = number % 360.0
+            margin = _PHASE_STEP_MARGIN_DEG
+            if not margin <= wrapped <= 360.0 - margin:
+                raise InputError(key, f"a step of {margin:g}..{360 - margin:g} deg modulo "
+                                 "360 (the phase is modulo 360: a smaller step, or one near "
+                                 "a full turn, changes the phase by less than the 9 deg "
+                                 "limit, so a step that never happened would pass)", value)
+        return number
+    if not isinstance(value, tuple | list) or not value:
+        raise InputError(key, rule.what, value)
+    if len(value) > _MOST_POINTS:
+        raise InputError(key, f"at most {_MOST_POINTS} test points ({_BOUNDED} each)",
+                         None, given=f"{len(value)} points")
+    return tuple(rule.check(v, f"{key}[{i}]") for i, v in enumerate(value))
 
 
 @dataclass(frozen=True)
@@ -77,16 +123,19 @@ class StimulusParameters:
         observe_s: float
 
     def __post_init__(self) -> None:
-        for f in dataclasses.fields(self):
-            kind = f.metadata["kind"]
-            value = getattr(self, f.name)
-            if not _check_value(kind, value):
-                raise SpecError(f"{self.key(f.name)}: expected {_KINDS[kind]} "
-                                f"({f.metadata['unit']}), but got {_fmt(value)}")
-            if kind == "frequencies":
-                object.__setattr__(self, f.name, tuple(float(v) for v in value))
-            else:
-                object.__setattr__(self, f.name, float(value))
+        with reraise_as(SpecError):
+            for f in dataclasses.fields(self):
+                value = _check_field(f.metadata["kind"], f.metadata["unit"],
+                                     getattr(self, f.name), self.key(f.name))
+                object.__setattr__(self, f.name, value)
+            self._check_together()
+
+    def _check_together(self) -> None:
+        """Checks across fields (a subclass's; :class:`InputError` with the key)."""
+
+    def step_sizes(self) -> dict[str, float]:
+        """Size of the measured step per metric (amplitude N, frequency Hz, phase deg)."""
+        return {}
 
     @classmethod
     def key(cls, name: str) -> str:
@@ -154,12 +203,20 @@ class AmplitudeStepParameters(StimulusParameters):
     procedure: ClassVar[str] = "amplitude_step"
     frequency_hz: float = _param("Hz", "frequency", "frequency of the whole procedure")
     base_amplitude_n: float = _param("N", "amplitude", "amplitude before the step")
-    step_n: float = _param("N", "step", "amplitude step (Table 4: 300 N)")
+    step_n: float = _param("N", "amplitude_step", "amplitude step (Table 4: 300 N)")
     phase_deg: float = _param("deg", "angle", "commanded phase")
     settle_s: float = _param("s", "duration", "hold at the base level before the step")
     observe_s: float = _param("s", "positive_duration", "observation after the applied step")
     spin_up_timeout_s: float = _param("s", "positive_duration",
                                       "longest wait for RUNNING (else a run error)")
+
+    def _check_together(self) -> None:
+        # the amplitude after the step is commanded and judged like any amplitude
+        _rule("positive_amplitude", "N").check(
+            self.base_amplitude_n + self.step_n, f"{self.key('base_amplitude_n')} + step_n")
+
+    def step_sizes(self) -> dict[str, float]:
+        return {"amplitude": abs(self.step_n)}
 
 
 @dataclass(frozen=True)
@@ -168,8 +225,8 @@ class FrequencyStepParameters(StimulusParameters):
 
     procedure: ClassVar[str] = "frequency_step"
     base_frequency_hz: float = _param("Hz", "frequency", "frequency before the step")
-    step_hz: float = _param("Hz", "step", "frequency step (Table 4: 1 Hz)")
-    amplitude_n: float = _param("N", "amplitude", "commanded amplitude")
+    step_hz: float = _param("Hz", "frequency_step", "frequency step (Table 4: 1 Hz)")
+    amplitude_n: float = _param("N", "positive_amplitude", "commanded amplitude")
     phase_deg: float = _param("deg", "angle", "commanded phase")
     settle_s: float = _param("s", "duration", "hold at the base level before the step")
     observe_s: float = _param("s", "positive_duration", "observation after the applied step")
@@ -179,6 +236,9 @@ class FrequencyStepParameters(StimulusParameters):
     def commanded_frequencies_hz(self) -> tuple[float, ...]:
         return (self.base_frequency_hz, self.base_frequency_hz + self.step_hz)
 
+    def step_sizes(self) -> dict[str, float]:
+        return {"frequency": abs(self.step_hz)}
+
 
 @dataclass(frozen=True)
 class PhaseStepParameters(StimulusParameters):
@@ -186,13 +246,17 @@ class PhaseStepParameters(StimulusParameters):
 
     procedure: ClassVar[str] = "phase_step"
     frequency_hz: float = _param("Hz", "frequency", "frequency of the whole procedure")
-    amplitude_n: float = _param("N", "amplitude", "commanded amplitude")
+    amplitude_n: float = _param("N", "positive_amplitude", "commanded amplitude")
     base_phase_deg: float = _param("deg", "angle", "phase before the step")
-    step_deg: float = _param("deg", "step", "phase step (Table 4: 180 deg)")
+    step_deg: float = _param("deg", "phase_step", "phase step (Table 4: 180 deg)")
     settle_s: float = _param("s", "duration", "hold at the base level before the step")
     observe_s: float = _param("s", "positive_duration", "observation after the applied step")
     spin_up_timeout_s: float = _param("s", "positive_duration",
                                       "longest wait for RUNNING (else a run error)")
+
+    def step_sizes(self) -> dict[str, float]:
+        wrapped = self.step_deg % 360.0  # the phase moves the shorter way round
+        return {"phase": min(wrapped, 360.0 - wrapped)}
 
 
 @dataclass(frozen=True)
@@ -201,7 +265,7 @@ class FrequencyAccuracyParameters(StimulusParameters):
 
     procedure: ClassVar[str] = "frequency_accuracy"
     frequencies_hz: tuple[float, ...] = _param("Hz", "frequencies", "test points, in order")
-    amplitude_n: float = _param("N", "amplitude", "commanded amplitude")
+    amplitude_n: float = _param("N", "positive_amplitude", "commanded amplitude")
     phase_deg: float = _param("deg", "angle", "commanded phase")
     settle_s: float = _param("s", "duration", "hold after each point's applied command")
     observe_s: float = _param("s", "positive_duration", "observation of each point (scored)")
@@ -217,14 +281,8 @@ def parameters_from_mapping(cls: type[StimulusParameters], values: Mapping[str, 
                             ) -> StimulusParameters:
     """``cls`` from a table of values: exactly its fields (unknown/missing keys named)."""
     names = cls.field_names()
-    unknown = sorted(set(values) - set(names))
-    if unknown:
-        raise SpecError(f"spec.{cls.procedure}.parameters: unknown key(s) "
-                        f"{', '.join(unknown)}; expected keys: {', '.join(names)}")
-    missing = [n for n in names if n not in values]
-    if missing:
-        raise SpecError(f"spec.{cls.procedure}.parameters: missing required key(s) "
-                        f"{', '.join(missing)}")
+    with reraise_as(SpecError):
+        Keys(required=names).check(values, f"spec.{cls.procedure}.parameters")
     return cls(**{n: values[n] for n in names})
 
 
@@ -238,6 +296,15 @@ def check_against_spec(parameters: StimulusParameters, procedure: ProcedureSpec,
             raise SpecError(f"spec.{procedure.name}.parameters: expected every commanded "
                             f"frequency inside the working band {low:g}..{high:g} Hz, "
                             f"but got {frequency:g} Hz")
+    steps = parameters.step_sizes()
+    for m in procedure.measurements:
+        step = steps.get(m.metric or "")
+        if m.band is not None and step is not None and not m.band.half_width < step:
+            raise SpecError(
+                f"spec.{m.key}.band.half_width: expected less than the step "
+                f"{step:g} {m.band.unit} (spec.{procedure.name}.parameters; a band as wide "
+                f"as the step is met before the step happened), but got "
+                f"{m.band.half_width:g}")
     observe = parameters.observation_s
     for m in procedure.measurements:
         spans = [("span_s", m.span_s)]
