@@ -92,7 +92,8 @@ def _is_number(value: Any) -> bool:
 
 
 def _g(x: float) -> str:
-    return f"{x:g}"
+    """A bound as text: whole numbers in full (1000000, not 1e+06), others as %g."""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e15 else f"{x:g}"
 
 
 @dataclass(frozen=True)

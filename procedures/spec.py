@@ -168,22 +168,23 @@ def _frequency_rule() -> Number:
 def _max_gap_rule(band_high_hz: float) -> Number:
     period = protocol_bounds().telemetry_period_s
     return Number("a positive number", ">0", period, 0.5 / band_high_hz, unit="s",
-                  why=f"at least the {1000 * period:g} ms telemetry period (else every "
-                      "sample step is a hole); at most half a period at the top of the "
-                      "band (a longer hole leaves a window's fit undetermined)")
+                  why=f"at least the {1000 * period:g} ms telemetry period, else every "
+                      "sample step is a hole; at most half a period at the top of the "
+                      "band, as a longer hole leaves a window's fit undetermined")
 
 
 def _window_rule(band_low_hz: float, span_length_s: float) -> Number:
     return Number("a positive number", ">0", 1.0 / band_low_hz, span_length_s, unit="s",
-                  why="at least one period at the bottom of the working band (a fit over "
-                      "less cannot tell amplitude from offset); at most the span length")
+                  why="at least one period at the bottom of the working band, as a fit "
+                      "over less cannot tell amplitude from offset; at most the span length")
 
 
 def _hop_rule(window_s: float) -> Number:
     period = protocol_bounds().telemetry_period_s
     return Number("a positive number", ">0", period, window_s, unit="s",
-                  why=f"at least the {1000 * period:g} ms telemetry period (a shorter hop "
-                      "repeats windows without end); at most window_s (no sample unfitted)")
+                  why=f"at least the {1000 * period:g} ms telemetry period, as a shorter hop "
+                      "repeats windows without end; at most window_s, so no sample is "
+                      "left unfitted")
 
 
 def _choice(value: Any, where: str, choices: tuple[str, ...]) -> str:
@@ -198,8 +199,8 @@ def _span(value: Any, where: str) -> tuple[float, float]:
         raise InputError(where, "0 <= start < end", value)
     shortest = _MIN_SPAN_PERIODS * protocol_bounds().telemetry_period_s
     if end - start < shortest:
-        raise InputError(where, f"a span of at least {shortest:g} s ({_MIN_SPAN_PERIODS} "
-                                "telemetry samples: fewer are not a measurement)", value)
+        raise InputError(where, f"a span of at least {shortest:g} s, {_MIN_SPAN_PERIODS} "
+                                "telemetry samples (fewer are not a measurement)", value)
     return start, end
 
 

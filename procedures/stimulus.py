@@ -41,7 +41,7 @@ _KINDS: dict[str, str] = {
     "frequency": "a frequency > 0",
     "frequencies": "a non-empty list of frequencies > 0",
     "amplitude": "an amplitude >= 0",
-    "positive_amplitude": "an amplitude > 0",
+    "positive_amplitude": "an amplitude",  # its range says > 0
     "amplitude_step": "a non-zero step",
     "frequency_step": "a non-zero step",
     "phase_step": "a non-zero step",
@@ -50,7 +50,7 @@ _KINDS: dict[str, str] = {
     "positive_duration": "a duration > 0",
 }
 _SIGNS: dict[str, Sign] = {
-    "frequency": ">0", "frequencies": ">0", "amplitude": ">=0", "positive_amplitude": ">0",
+    "frequency": ">0", "frequencies": ">0", "amplitude": ">=0", "positive_amplitude": "",
     "amplitude_step": "!=0", "frequency_step": "!=0", "phase_step": "!=0", "angle": "",
     "duration": ">=0", "positive_duration": ">0"}
 
