@@ -1,15 +1,19 @@
 """Start-up cost of a validation library for the TOML inputs (issue 11 item 3, issue 14).
 
 For each candidate (msgspec, pydantic, cattrs, and the bench's own drivers.toml_schema),
-side by side in one run and interleaved (so machine load hits all alike):
-  * ``python -X importtime -c "import X"``: the cumulative import time of the package
-    as Python reports it (median of the runs, ms);
-  * the wall time of a fresh ``python -c "import X"`` less that of ``python -c "pass"``
+side by side in one run and interleaved (so machine load hits all alike), what it adds
+to what ``bench --help`` already imports (``bench.cli``):
+  * ``python -X importtime -c "import bench.cli; import X"``: the cumulative import time
+    of X as Python reports it, i.e. of the modules X brings that bench.cli did not
+    (median of the runs, ms);
+  * the wall time of that command less that of ``python -c "import bench.cli"``
     (median, ms);
-and ``bench --help`` itself (wall time, and whether it imports any candidate: it must
-import none; issue 14 wants it under 0.2 s). Candidates that are not installed are
-reported as such (``pip install msgspec pydantic cattrs`` to compare them all; none of
-them is a dependency of the bench).
+and ``bench --help`` itself (wall time, and which candidates it imports: no third-party
+validation library may be among them; issue 14 wants it under 0.2 s). drivers.toml_schema
+is imported by bench.cli itself (drivers.station uses it): its row is its own line of
+bench.cli's ``-X importtime`` (what it added there), and its wall column is not
+measured. Candidates that are not installed are reported as such (``pip install
+msgspec pydantic cattrs`` to compare them all; none of them is a dependency of the bench).
 
     .venv/bin/python benchmarks/validation_import.py [--runs 15]
 """
@@ -23,7 +27,8 @@ import subprocess
 import sys
 import time
 
-CANDIDATES = ("msgspec", "pydantic", "cattrs", "drivers.toml_schema")
+OWN = "drivers.toml_schema"
+CANDIDATES = ("msgspec", "pydantic", "cattrs", OWN)
 HELP_PROBE = (
     "import sys\n"
     "from bench.cli import cli\n"
@@ -43,12 +48,13 @@ def _wall(args: list[str]) -> tuple[float, str]:
 
 
 def _importtime_ms(stderr: str, module: str) -> float:
-    """Cumulative import time of ``module`` from ``-X importtime`` output."""
+    """Cumulative import time of ``module`` from ``-X importtime`` output (0 if it was
+    already imported)."""
     for line in stderr.splitlines():
         parts = [p.strip() for p in line.split("|")]
         if len(parts) == 3 and parts[2] == module:
             return int(parts[1]) / 1000.0
-    raise ValueError(f"expected {module} in the -X importtime output, but it is not there")
+    return 0.0
 
 
 def main() -> None:
@@ -58,28 +64,36 @@ def main() -> None:
     present = [c for c in CANDIDATES if importlib.util.find_spec(c.split(".")[0]) is not None]
     missing = [c for c in CANDIDATES if c not in present]
     baseline: list[float] = []
+    bare: list[float] = []
     wall: dict[str, list[float]] = {c: [] for c in present}
     cumulative: dict[str, list[float]] = {c: [] for c in present}
     help_wall: list[float] = []
     help_imports = ""
     for _ in range(args.runs):
-        baseline.append(_wall(["-c", "pass"])[0])
+        bare.append(_wall(["-c", "pass"])[0])
+        baseline.append(_wall(["-c", "import bench.cli"])[0])
         for name in present:
-            seconds, _ = _wall(["-c", f"import {name}"])
+            if name == OWN:
+                _, stderr = _wall(["-X", "importtime", "-c", "import bench.cli"])
+                cumulative[name].append(_importtime_ms(stderr, name))
+                continue
+            seconds, _ = _wall(["-c", f"import bench.cli; import {name}"])
             wall[name].append(seconds)
-            _, stderr = _wall(["-X", "importtime", "-c", f"import {name}"])
+            _, stderr = _wall(["-X", "importtime", "-c", f"import bench.cli; import {name}"])
             cumulative[name].append(_importtime_ms(stderr, name))
         seconds, help_imports = _wall(["-c", HELP_PROBE])
         help_wall.append(seconds)
     base = statistics.median(baseline)
-    print(f"{args.runs} runs each, interleaved; medians; python start-up {1000 * base:.1f} ms")
-    print(f"{'candidate':<22}{'-X importtime (ms)':>20}{'wall - start-up (ms)':>22}"
-          f"{'x drivers.toml_schema':>23}")
-    own = statistics.median(cumulative.get("drivers.toml_schema", [float("nan")]))
+    print(f"{args.runs} runs each, interleaved; medians; python start-up "
+          f"{1000 * statistics.median(bare):.1f} ms, import bench.cli {1000 * base:.1f} ms")
+    print(f"{'candidate':<22}{'-X importtime (ms)':>20}{'wall - bench.cli (ms)':>22}"
+          f"{'x ' + OWN:>23}")
+    own = statistics.median(cumulative.get(OWN, [float("nan")]))
     for name in present:
         cum = statistics.median(cumulative[name])
-        extra = 1000 * (statistics.median(wall[name]) - base)
-        print(f"{name:<22}{cum:>20.1f}{extra:>22.1f}{cum / own:>23.1f}")
+        extra = (f"{1000 * (statistics.median(wall[name]) - base):.1f}" if wall[name]
+                 else "(in bench.cli)")
+        print(f"{name:<22}{cum:>20.1f}{extra:>22}{cum / own:>23.1f}")
     for name in missing:
         print(f"{name:<22}{'not installed':>20}")
     help_s = statistics.median(help_wall)

@@ -1,8 +1,11 @@
 """The acceptance spec (Table 4) as data: load, validate, look up, override.
 
 ``load_spec()`` reads the packaged ``procedures/table4.toml`` (or a given file) into
-frozen records (:mod:`procedures.spec_records`) and validates it: every error names
-the key and what was expected, unknown keys are rejected with the list of valid ones,
+frozen records (:mod:`procedures.spec_records`) and validates it with the shared rules
+of :mod:`drivers.toml_schema`: every error names the key and what was expected, values
+that would make a measurement meaningless or a run unbounded are refused with the
+allowed range and its reason (all listed in table4.toml, "Allowed ranges"), unknown
+keys are rejected with the list of valid ones,
 and each limit's declared uncertainty must be at most a quarter of its tolerance
 (4:1 test uncertainty ratio; tolerance per limit kind in :mod:`procedures.spec_records`).
 Each procedure of the spec must be a registered one, with the measurements it declares,

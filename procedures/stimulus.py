@@ -5,8 +5,9 @@ the ``[procedures.<name>.parameters]`` tables of the spec file (procedures/table
 where each is documented with its reason), because Table 4 itself defines the stimuli
 (the 300 N, 1 Hz and 180 deg steps, the working band). The classes here carry no
 defaults; :func:`parameters_from_spec` builds them from a spec's table, and every
-value is checked with a :class:`SpecError` naming the key, what was expected and what
-was given.
+value is checked (the rules of :mod:`drivers.toml_schema`, by the field's kind) with a
+:class:`SpecError` naming the key, what was expected (the allowed range and its reason
+for a value of the right kind outside it) and what was given.
 
 Checks against the spec (:func:`check_against_spec`): every frequency the procedure
 commands lies in the spec's working band, and the observation (``observe_s``) covers
