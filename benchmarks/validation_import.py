@@ -10,9 +10,9 @@ to what ``bench --help`` already imports (``bench.cli``):
     (median, ms);
 and ``bench --help`` itself (wall time, and which candidates it imports: no third-party
 validation library may be among them; issue 14 wants it under 0.2 s). drivers.toml_schema
-is imported by bench.cli itself (drivers.station uses it): its row is its own line of
-bench.cli's ``-X importtime`` (what it added there), and its wall column is not
-measured. Candidates that are not installed are reported as such (``pip install
+is imported by ``bench --help`` itself (drivers.station uses it): its row is its own
+line of that command's ``-X importtime`` (what it added there), and its wall column is
+not measured. Candidates that are not installed are reported as such (``pip install
 msgspec pydantic cattrs`` to compare them all; none of them is a dependency of the bench).
 
     .venv/bin/python benchmarks/validation_import.py [--runs 15]
@@ -73,8 +73,8 @@ def main() -> None:
         bare.append(_wall(["-c", "pass"])[0])
         baseline.append(_wall(["-c", "import bench.cli"])[0])
         for name in present:
-            if name == OWN:
-                _, stderr = _wall(["-X", "importtime", "-c", "import bench.cli"])
+            if name == OWN:  # what it adds to bench --help (drivers.station imports it)
+                _, stderr = _wall(["-X", "importtime", "-c", HELP_PROBE])
                 cumulative[name].append(_importtime_ms(stderr, name))
                 continue
             seconds, _ = _wall(["-c", f"import bench.cli; import {name}"])
@@ -93,7 +93,8 @@ def main() -> None:
         cum = statistics.median(cumulative[name])
         extra = (f"{1000 * (statistics.median(wall[name]) - base):.1f}" if wall[name]
                  else "(in bench.cli)")
-        print(f"{name:<22}{cum:>20.1f}{extra:>22}{cum / own:>23.1f}")
+        ratio = f"{cum / own:.1f}" if own > 0 else "-"
+        print(f"{name:<22}{cum:>20.1f}{extra:>22}{ratio:>23}")
     for name in missing:
         print(f"{name:<22}{'not installed':>20}")
     help_s = statistics.median(help_wall)
