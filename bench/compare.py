@@ -268,6 +268,12 @@ def _direction(m: MeasurementRecord) -> str:
     return "no limit"
 
 
+def badness(value: float, m: MeasurementRecord) -> float | None:
+    """How bad ``value`` is for ``m``'s limit, on the scale ``bench compare`` ranks "worse"
+    with (larger is worse); None for a measurement without limits."""
+    return _worse_by(0.0, value, m)
+
+
 def _worse_by(base: float, cand: float, m: MeasurementRecord) -> float | None:
     if m.limit_low is not None and m.limit_high is not None:
         centre = 0.5 * (m.limit_low + m.limit_high)

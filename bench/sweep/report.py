@@ -1,0 +1,228 @@
+"""The sweep report: terminal text, JSON, Markdown and HTML from a :class:`SweepSummary`.
+
+``bench sweep-report DIR`` (and ``bench sweep`` at its end) writes ``DIR/report.json``
+(the summary's :meth:`~bench.sweep.aggregate.SweepSummary.to_dict`), ``report.md`` and
+``report.html`` (self-contained: per measurement a scatter of the value against its
+most influential knobs, points coloured by verdict, limits drawn) and prints the
+terminal text. The reports are derived from the folder's evidence and are replaced
+(atomically) when regenerated; the evidence itself is never touched.
+"""
+
+from __future__ import annotations
+
+import html
+import io
+import json
+import os
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+from bench.sweep.aggregate import MeasurementSummary, Rate, SweepSummary
+
+REPORT_STEM = "report"
+SCATTER_KNOBS = 2  # knobs plotted per measurement (the most influential ones)
+_OUTCOME_COLOURS = {"PASS": "tab:green", "FAIL": "tab:red", "INCONCLUSIVE": "tab:orange",
+                    "ERROR": "tab:purple"}
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{100.0 * value:.1f} %"
+
+
+def rate_text(rate: Rate) -> str:
+    """``62.5 % (10/16, 95 % CI 38.6-81.5 %)``."""
+    return (f"{_pct(rate.rate)} ({rate.passed}/{rate.count}, 95 % CI "
+            f"{100 * rate.low:.1f}-{100 * rate.high:.1f} %)")
+
+
+def _num(value: float | None) -> str:
+    return "-" if value is None else f"{value:.5g}"
+
+
+def _limit(m: MeasurementSummary) -> str:
+    unit = f" {m.unit}" if m.unit else ""
+    if m.limit_low is not None and m.limit_high is not None:
+        text = f"{m.limit_low:g}..{m.limit_high:g}{unit}"
+    elif m.limit_high is not None:
+        text = f"<= {m.limit_high:g}{unit}"
+    elif m.limit_low is not None:
+        text = f">= {m.limit_low:g}{unit}"
+    else:
+        text = "-"
+    return f"{text} (info)" if m.informational else text
+
+
+def _sensitivity_text(m: MeasurementSummary, count: int = 3) -> str:
+    if not m.sensitivity:
+        return "-"
+    return ", ".join(f"{s.knob} {s.rho:+.2f}" for s in m.sensitivity[:count])
+
+
+def _quantile_text(m: MeasurementSummary) -> str:
+    q = m.quantiles
+    if not q:
+        return "-"
+    return (f"min {_num(q['q00'])}  5% {_num(q['q05'])}  median {_num(q['q50'])}  "
+            f"95% {_num(q['q95'])}  max {_num(q['q100'])}")
+
+
+def _header_lines(summary: SweepSummary) -> list[str]:
+    counts = ", ".join(f"{k} {v}" for k, v in sorted(summary.outcome_counts.items()))
+    campaign = summary.campaign
+    procedures = ", ".join(campaign.get("procedures") or []) or "all procedures"
+    lines = [f"sweep {summary.name}: {len(summary.results)} samples ({counts}), "
+             f"{summary.sampling}, seed {summary.seed}",
+             f"campaign: {procedures}, strategy {campaign.get('strategy', '?')} "
+             "(unless swept)",
+             "knobs: " + "; ".join(f"{k['key']} {k['describe']}" for k in summary.knobs),
+             f"yield (runs with every counted measurement PASS): "
+             f"{rate_text(summary.yield_rate)}"]
+    if summary.not_run:
+        lines.append(f"{summary.not_run} sample(s) not run yet: rerun the sweep to "
+                     "complete it")
+    return lines
+
+
+def render_terminal(summary: SweepSummary) -> str:
+    lines = [*_header_lines(summary), ""]
+    for m in summary.measurements:
+        lines.append(f"{m.key}  limit {_limit(m)}")
+        lines.append(f"  pass rate   {rate_text(m.rate)}")
+        lines.append(f"  values      {_quantile_text(m)}")
+        lines.append(f"  sensitivity {_sensitivity_text(m)}")
+        for w in m.worst:
+            lines.append(f"  worst       {w.sample} {_num(w.value)} {w.outcome}  "
+                         + " ".join(f"{k}={v}" for k, v in w.parameters.items()))
+    errors = [r for r in summary.results if r.outcome == "ERROR"]
+    if errors:
+        lines.append("")
+        lines.append(f"ERROR samples ({len(errors)}):")
+        lines.extend(f"  {r.sample.name}: {r.reason}" for r in errors)
+    return "\n".join(lines) + "\n"
+
+
+def render_markdown(summary: SweepSummary) -> str:
+    lines = [f"# Sweep {summary.name}", ""]
+    lines += [f"- {line}" for line in _header_lines(summary)]
+    lines += ["", "| measurement | limit | pass rate (95 % CI) | median | 5 % .. 95 % | "
+              "most influential knobs (Spearman rho) |",
+              "|---|---|---|---|---|---|"]
+    for m in summary.measurements:
+        q = m.quantiles
+        spread = f"{_num(q.get('q05'))} .. {_num(q.get('q95'))}" if q else "-"
+        lines.append(f"| {m.key} | {_limit(m)} | {rate_text(m.rate)} | "
+                     f"{_num(q.get('q50'))} | {spread} | {_sensitivity_text(m)} |")
+    lines += ["", "## Worst samples", ""]
+    for m in summary.measurements:
+        for w in m.worst:
+            params = ", ".join(f"{k}={v}" for k, v in w.parameters.items())
+            lines.append(f"- {m.key}: {w.sample} {_num(w.value)} {w.outcome} ({params})")
+    errors = [r for r in summary.results if r.outcome == "ERROR"]
+    if errors:
+        lines += ["", "## ERROR samples", ""]
+        lines += [f"- {r.sample.name}: {r.reason}" for r in errors]
+    return "\n".join(lines) + "\n"
+
+
+def scatter_png(summary: SweepSummary, m: MeasurementSummary,
+                knobs: Sequence[str]) -> bytes:
+    """The value of ``m`` against each of ``knobs`` (one panel each), limits drawn."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from bench.sweep.aggregate import knob_codes
+
+    measured = [(r, r.measurement(m.procedure, m.name)) for r in summary.results]
+    points = [(r.sample, x.value, x.outcome.value) for r, x in measured
+              if x is not None and x.value is not None]
+    figure = Figure(figsize=(4.0 * max(1, len(knobs)), 3.0), dpi=100)
+    FigureCanvasAgg(figure)
+    axes_list = figure.subplots(1, max(1, len(knobs)), squeeze=False)[0]
+    codes = knob_codes([s for s, _, _ in points])
+    for axes, knob in zip(axes_list, knobs, strict=False):
+        xs = codes.get(knob, [])
+        for outcome, colour in _OUTCOME_COLOURS.items():
+            chosen = [(x, v) for x, (_, v, o) in zip(xs, points, strict=True) if o == outcome]
+            if chosen:
+                axes.scatter([c[0] for c in chosen], [c[1] for c in chosen], s=14,
+                             color=colour, label=outcome)
+        for bound in (m.limit_low, m.limit_high):
+            if bound is not None:
+                axes.axhline(bound, color="tab:red", linestyle="--", linewidth=1.0,
+                             label="limit")
+        axes.set_xlabel(knob)
+        axes.set_ylabel(f"{m.name} ({m.unit})" if m.unit else m.name)
+        axes.grid(True, alpha=0.3)
+        handles, labels = axes.get_legend_handles_labels()
+        unique = dict(zip(labels, handles, strict=True))
+        if unique:
+            axes.legend(unique.values(), unique.keys(), fontsize="x-small")
+    figure.suptitle(m.key, fontsize="medium")
+    figure.tight_layout()
+    buffer = io.BytesIO()
+    figure.savefig(buffer, format="png")
+    return buffer.getvalue()
+
+
+def render_html(summary: SweepSummary) -> str:
+    from bench.reports.html import STYLE, png_data_uri
+
+    esc = html.escape
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>Sweep "
+             f"{esc(summary.name)}</title><style>{STYLE}</style></head><body>",
+             f"<h1>Sweep {esc(summary.name)}</h1><ul>"]
+    parts += [f"<li>{esc(line)}</li>" for line in _header_lines(summary)]
+    parts.append("</ul><table><tr><th>measurement</th><th>limit</th><th>pass rate "
+                 "(95 % CI)</th><th>values</th><th>sensitivity (Spearman rho)</th></tr>")
+    for m in summary.measurements:
+        parts.append(f"<tr><td>{esc(m.key)}</td><td>{esc(_limit(m))}</td>"
+                     f"<td>{esc(rate_text(m.rate))}</td><td>{esc(_quantile_text(m))}</td>"
+                     f"<td>{esc(_sensitivity_text(m))}</td></tr>")
+    parts.append("</table>")
+    all_knobs = [str(k["key"]) for k in summary.knobs]
+    for m in summary.measurements:
+        knobs = [s.knob for s in m.sensitivity[:SCATTER_KNOBS]] or all_knobs[:SCATTER_KNOBS]
+        parts.append(f"<h2>{esc(m.key)}</h2>")
+        if not m.quantiles or not knobs:
+            parts.append("<p class='note'>no values to plot</p>")
+            continue
+        png = scatter_png(summary, m, knobs)
+        parts.append(f"<figure><img alt='{esc(m.key)} against {esc(', '.join(knobs))}' "
+                     f"src='{png_data_uri(png)}'><figcaption>{esc(m.key)} against its most "
+                     f"influential knobs; dashed: the limit</figcaption></figure>")
+        if m.worst:
+            parts.append("<p>worst: " + "; ".join(
+                esc(f"{w.sample} {_num(w.value)} {w.outcome}") for w in m.worst) + "</p>")
+    errors = [r for r in summary.results if r.outcome == "ERROR"]
+    if errors:
+        parts.append("<h2>ERROR samples</h2><ul>")
+        parts += [f"<li>{esc(r.sample.name)}: {esc(r.reason)}</li>" for r in errors]
+        parts.append("</ul>")
+    parts.append("</body></html>\n")
+    return "".join(parts)
+
+
+def write_sweep_reports(summary: SweepSummary, out_dir: Path) -> tuple[Path, ...]:
+    """``report.json``, ``report.md`` and ``report.html`` in ``out_dir`` (each replaced
+    atomically: a reader sees the old report or the new one, never half of one)."""
+    out = Path(out_dir)
+    documents = {
+        f"{REPORT_STEM}.json": json.dumps(summary.to_dict(), indent=2, allow_nan=False)
+        + "\n",
+        f"{REPORT_STEM}.md": render_markdown(summary),
+        f"{REPORT_STEM}.html": render_html(summary),
+    }
+    written: list[Path] = []
+    for name, text in documents.items():
+        target = out / name
+        handle, temp = tempfile.mkstemp(prefix=f".{name}.", dir=out)
+        try:
+            with os.fdopen(handle, "w", encoding="utf-8") as stream:
+                stream.write(text)
+            os.replace(temp, target)
+        except BaseException:
+            Path(temp).unlink(missing_ok=True)
+            raise
+        written.append(target)
+    return tuple(written)

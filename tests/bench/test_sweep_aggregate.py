@@ -1,0 +1,136 @@
+"""Sweep aggregation on a synthetic sweep folder: rates, intervals, worst, sensitivity."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from sweep_support import BACKLASH_KNOB, write_sweep
+
+from bench.cli import cli
+from bench.run_record import MeasurementRecord, ProcedureRecord, RunRecord
+from bench.sweep.aggregate import sensitivity, summarize, wilson
+from bench.sweep.folder import (
+    Manifest,
+    prepare_folder,
+    sample_dir,
+    write_failure,
+    write_manifest,
+)
+from bench.sweep.sampling import Sample, plan_samples
+from bench.sweep.spec import load_sweep_spec
+from procedures.results import Outcome
+
+LIMIT_N = 100.0
+
+
+def _fake_run(out: Path, sample: Sample, value: float, *, corrupt: bool = False) -> None:
+    """A sample done: a recording file, its run record and the manifest naming both."""
+    folder = sample_dir(out, sample)
+    folder.mkdir(parents=True)
+    recording = folder / "run_r0.mcap"
+    recording.write_bytes(f"recording of {sample.name}".encode())
+    sha = hashlib.sha256(recording.read_bytes()).hexdigest()
+    outcome = Outcome.PASS if value <= LIMIT_N else Outcome.FAIL
+    measurement = MeasurementRecord(name="force_amplitude", value=value, unit="N",
+                                    limit_low=None, limit_high=LIMIT_N, uncertainty=5.0,
+                                    outcome=outcome)
+    record = RunRecord(outcome=outcome, spec_hash="x", recording_path=str(recording),
+                       recording_sha256=sha, procedures=(ProcedureRecord(
+                           name="minimum_force", outcome=outcome,
+                           measurements=(measurement,)),))
+    record.save(folder / "run_r0.json")
+    if corrupt:
+        recording.write_bytes(b"changed after the run")
+    write_manifest(out, Manifest(sample=sample, outcome=outcome.value, reason="",
+                                 run_record="run_r0.json", recording="run_r0.mcap",
+                                 recording_sha256=sha, elapsed_s=1.0, worker="w"))
+
+
+@pytest.fixture
+def folder(tmp_path: Path) -> tuple[Path, tuple[Sample, ...]]:
+    spec = load_sweep_spec(write_sweep(tmp_path, BACKLASH_KNOB, samples=10))
+    samples = plan_samples(spec)
+    out = tmp_path / "out"
+    prepare_folder(out, spec, samples)
+    for sample in samples[:8]:  # value grows with the backlash: 60 N .. 140 N
+        backlash = sample.parameters["load.backlash1_rad"]
+        _fake_run(out, sample, 60.0 + 80.0 * (backlash - 0.003) / 0.002,
+                  corrupt=sample.index == 7)
+    write_failure(out, samples[8], "ParameterError: firmware.position_rate_hz: expected ...")
+    return out, samples
+
+
+def test_wilson_interval_matches_the_textbook_value() -> None:
+    rate = wilson(7, 10)  # Wilson (1927): 7/10 -> 0.3968 .. 0.8922
+    assert (round(rate.low, 4), round(rate.high, 4)) == (0.3968, 0.8922)
+    assert wilson(0, 0).count == 0 and wilson(0, 5).low == 0.0
+
+
+def test_every_planned_sample_is_a_row_and_unverified_evidence_is_not_used(
+        folder: tuple[Path, tuple[Sample, ...]]) -> None:
+    out, _ = folder
+    summary = summarize(out)
+    rows = {r.sample.index: r for r in summary.results}
+    assert sorted(rows) == list(range(10))
+    assert rows[7].outcome == "ERROR" and rows[7].record is None  # recording changed
+    assert "position_rate_hz" in rows[8].reason and rows[8].outcome == "ERROR"
+    assert rows[9].reason.startswith("not run yet")
+    assert all(rows[i].record is not None for i in range(7))
+
+
+def test_pass_rate_yield_quantiles_worst_and_sensitivity(
+        folder: tuple[Path, tuple[Sample, ...]]) -> None:
+    out, samples = folder
+    summary = summarize(out)
+    (m,) = summary.measurements
+    values = {s.index: 60.0 + 80.0 * (s.parameters["load.backlash1_rad"] - 0.003) / 0.002
+              for s in samples[:7]}
+    passed = sum(1 for v in values.values() if v <= LIMIT_N)
+    assert m.rate.count == 10 and m.rate.passed == passed  # errors count as not passed
+    assert summary.yield_rate.passed == passed and summary.yield_rate.count == 10
+    assert m.quantiles["q00"] == pytest.approx(min(values.values()))
+    assert m.quantiles["q100"] == pytest.approx(max(values.values()))
+    worst_index = max(values, key=lambda i: values[i])
+    assert m.worst[0].sample == samples[worst_index].name
+    assert m.worst[0].value == pytest.approx(values[worst_index])
+    assert m.sensitivity[0].knob == "load.backlash1_rad"
+    assert m.sensitivity[0].rho == pytest.approx(1.0)
+
+
+def test_sensitivity_ranks_the_knob_that_moves_the_value_first() -> None:
+    samples = [Sample(index=i, digest=f"{i:012x}", strategy="parallel" if i % 2 else
+                      "cross-coupled",
+                      values=(("a", float(i)), ("b", float((i * 7) % 10)),
+                              ("strategy", "parallel" if i % 2 else "cross-coupled")))
+               for i in range(10)]
+    values = [10.0 * s.parameters["b"] + 0.1 * s.parameters["a"] for s in samples]
+    ranked = sensitivity(samples, values)
+    assert ranked[0].knob == "b"
+    assert {s.knob for s in ranked} == {"a", "b", "strategy"}
+    assert sensitivity(samples, [1.0] * 10) == ()  # a constant measurement ranks nothing
+
+
+def test_sweep_report_command_prints_and_writes_every_format(
+        folder: tuple[Path, tuple[Sample, ...]]) -> None:
+    out, samples = folder
+    result = CliRunner().invoke(cli, ["sweep-report", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "minimum_force.force_amplitude" in result.stdout
+    assert "95 % CI" in result.stdout and samples[8].name in result.stdout
+    report = json.loads((out / "report.json").read_text())
+    assert report["samples"] == 10 and report["outcomes"]["ERROR"] == 3
+    assert report["measurements"][0]["sensitivity"][0]["knob"] == "load.backlash1_rad"
+    assert "| minimum_force.force_amplitude |" in (out / "report.md").read_text()
+    html = (out / "report.html").read_text()
+    assert html.count("data:image/png;base64,") == 1
+
+
+def test_sweep_report_of_a_folder_that_is_not_a_sweep_is_a_usage_error(tmp_path: Path
+                                                                       ) -> None:
+    result = CliRunner().invoke(cli, ["sweep-report", str(tmp_path)])
+    assert result.exit_code == 2
+    assert "expected a sweep folder (with sweep.json)" in result.output

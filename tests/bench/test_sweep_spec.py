@@ -1,0 +1,144 @@
+"""Sweep files: loading with units and ranges checked, reproducible sampling, names."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from sweep_support import BACKLASH_KNOB, write_sweep
+
+from bench.sweep.sampling import plan_samples
+from bench.sweep.spec import SweepSpecError, load_sweep_spec
+from virtual_hw.parameters import load_config
+
+FOUR_KNOBS = BACKLASH_KNOB + """
+[knobs."motor.inertia1_kg_m2"]
+distribution = "normal"
+mean = 4.0e-4
+std = 2.0e-5
+unit = "kg m^2"
+
+[knobs."load.coulomb2_nm"]
+distribution = "log-uniform"
+low = 0.02
+high = 0.08
+unit = "N m"
+
+[knobs."defects.stuck_encoder_side"]
+distribution = "choice"
+values = [0, 1, 2]
+unit = "side"
+"""
+
+
+def test_a_sweep_file_loads_and_every_sample_is_a_valid_parameter_set(tmp_path: Path) -> None:
+    spec = load_sweep_spec(write_sweep(tmp_path, FOUR_KNOBS, samples=8))
+    samples = plan_samples(spec)
+    assert [s.index for s in samples] == list(range(8))
+    assert {s.strategy for s in samples} == {"cross-coupled"}
+    for sample in samples:
+        config = load_config(None, sample.overrides)  # the loader bench run uses
+        assert config.parameters.load.backlash1_rad == sample.parameters["load.backlash1_rad"]
+        assert 0.003 <= sample.parameters["load.backlash1_rad"] <= 0.005
+        assert 0.02 <= sample.parameters["load.coulomb2_nm"] <= 0.08
+        assert sample.parameters["defects.stuck_encoder_side"] in (0, 1, 2)
+        assert sample.name == f"s{sample.index:04d}-{sample.digest}"
+    assert len({s.digest for s in samples}) == 8
+
+
+def test_latin_hypercube_uses_each_stratum_of_each_knob_once(tmp_path: Path) -> None:
+    spec = load_sweep_spec(write_sweep(tmp_path, BACKLASH_KNOB, samples=10))
+    values = np.array([s.parameters["load.backlash1_rad"] for s in plan_samples(spec)])
+    strata = np.floor((values - 0.003) / (0.002 / 10)).astype(int)
+    assert sorted(strata.tolist()) == list(range(10))
+
+
+def test_sampling_is_reproducible_from_the_seed_and_changes_with_it(tmp_path: Path) -> None:
+    spec = load_sweep_spec(write_sweep(tmp_path, FOUR_KNOBS, samples=5, sampling="random"))
+    again = plan_samples(spec)
+    assert plan_samples(spec) == again
+    other = plan_samples(spec.with_run_options(seed=2))
+    assert [s.digest for s in other] != [s.digest for s in again]
+    assert len(plan_samples(spec.with_run_options(samples=3))) == 3
+
+
+def test_grid_knobs_are_a_full_factorial_sharing_the_random_draws(tmp_path: Path) -> None:
+    knobs = BACKLASH_KNOB + """
+[knobs.strategy]
+distribution = "grid"
+values = ["parallel", "cross-coupled"]
+"""
+    samples = plan_samples(load_sweep_spec(write_sweep(tmp_path, knobs, samples=3)))
+    assert [s.strategy for s in samples] == ["parallel"] * 3 + ["cross-coupled"] * 3
+    draws = [s.parameters["load.backlash1_rad"] for s in samples]
+    assert draws[:3] == draws[3:]  # common random numbers: the same actuators
+    assert all("strategy" not in o for s in samples for o in s.overrides)
+
+
+def test_the_hash_covers_the_campaign_files(tmp_path: Path) -> None:
+    path = write_sweep(tmp_path, BACKLASH_KNOB)
+    before = [s.digest for s in plan_samples(load_sweep_spec(path))]
+    spec_file = tmp_path / "short_spec.toml"
+    spec_file.write_text(spec_file.read_text() + "\n# changed\n")
+    after = [s.digest for s in plan_samples(load_sweep_spec(path))]
+    assert set(before).isdisjoint(after)
+
+
+@pytest.mark.parametrize(("knob", "expected"), [
+    ('[knobs."nosuch.key"]\ndistribution = "uniform"\nlow = 1\nhigh = 2\n',
+     "knobs.nosuch.key: expected a knob 'section.key' with section one of"),
+    ('[knobs."load.nosuch"]\ndistribution = "uniform"\nlow = 1\nhigh = 2\n',
+     "knobs.load.nosuch: expected a key of [load]"),
+    ('[knobs."load.backlash1_rad"]\ndistribution = "uniform"\nlow = 0.1\nhigh = 0.6\n'
+     'unit = "rad"\n', "knobs.load.backlash1_rad.high: load.backlash1_rad: expected float "
+                       "in [0, 0.5]"),
+    ('[knobs."load.backlash1_rad"]\ndistribution = "uniform"\nlow = 0.001\nhigh = 0.002\n'
+     'unit = "deg"\n', "knobs.load.backlash1_rad.unit: expected 'rad (half gap)'"),
+    ('[knobs."motor.inertia1_kg_m2"]\ndistribution = "normal"\nmean = 4e-4\nstd = 1e-4\n'
+     'unit = "kg m^2"\n', "(mean - 5 std (give low = ... to truncate)): motor.inertia1_kg_m2: "
+                          "expected float > 0"),
+    ('[knobs."sensors.encoder_bits"]\ndistribution = "uniform"\nlow = 12\nhigh = 16\n'
+     'unit = "bits"\n', "expected choice or grid for the integer or text knob"),
+    ('[knobs."sensors.encoder_bits"]\ndistribution = "choice"\nvalues = [12, 30]\n'
+     'unit = "bits"\n', "knobs.sensors.encoder_bits.values: sensors.encoder_bits: expected "
+                        "int in [4, 24] (bits), but got 30"),
+    ('[knobs.strategy]\ndistribution = "choice"\nvalues = ["parallel", "sideways"]\n',
+     "knobs.strategy.values: expected a strategy"),
+    ('[knobs."load.backlash1_rad"]\ndistribution = "triangle"\n',
+     "knobs.load.backlash1_rad.distribution: expected one of normal, uniform"),
+    ('[knobs."load.backlash1_rad"]\ndistribution = "uniform"\nlow = 0.004\nhigh = 0.003\n'
+     'unit = "rad"\n', "expected low < high"),
+    ('[knobs."load.backlash1_rad"]\ndistribution = "uniform"\nlow = 0.003\nhigh = 0.004\n'
+     'unit = "rad"\nmean = 2\n', "knobs.load.backlash1_rad.mean: expected one of the keys"),
+])
+def test_a_bad_knob_is_one_error_naming_its_key(tmp_path: Path, knob: str,
+                                                expected: str) -> None:
+    with pytest.raises(SweepSpecError) as caught:
+        load_sweep_spec(write_sweep(tmp_path, knob))
+    assert expected in str(caught.value)
+    assert "but got" in str(caught.value)
+
+
+def test_bad_sweep_and_campaign_tables_are_named(tmp_path: Path) -> None:
+    path = write_sweep(tmp_path, BACKLASH_KNOB)
+    text = path.read_text()
+    cases = {
+        "sweep.sampling: expected one of latin-hypercube, random": text.replace(
+            'sampling = "latin-hypercube"', 'sampling = "sobol"'),
+        "sweep.samples: expected a count >= 1, but got 0": text.replace(
+            "samples = 2", "samples = 0"),
+        "campaign.procedures: expected names among": text.replace(
+            '"minimum_force"]', '"no_such"]'),
+        "campaign.spec: expected an existing file": text.replace(
+            "short_spec.toml", "missing.toml"),
+        "knobs: expected a table, but got none (missing)": text.split("[knobs.")[0],
+    }
+    for expected, bad in cases.items():
+        path.write_text(bad)
+        with pytest.raises(SweepSpecError, match=re.escape(expected)):
+            load_sweep_spec(path)
+    with pytest.raises(SweepSpecError, match="expected valid TOML"):
+        path.write_text("[sweep\n")
+        load_sweep_spec(path)
