@@ -37,11 +37,11 @@ class _CandidateListCommand(click.Command):
 
 
 @click.command("compare", cls=_CandidateListCommand)
-@click.argument("baseline", nargs=-1, required=True,
-                type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("baseline", nargs=-1, required=True, type=click.Path(path_type=Path))
 @click.option("--candidate", "-c", "candidate", multiple=True, required=True,
-              type=click.Path(dir_okay=False, path_type=Path),
-              help="Candidate recordings (.mcap) or run records (.json): one or more files.")
+              type=click.Path(path_type=Path),
+              help="Candidate recordings (.mcap) or run records (.json): one or more files; "
+                   "or one sweep folder (bench sweep) when BASELINE is one.")
 @click.option("--spec", "spec_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Spec for scoring recordings and for the regression rules.")
 @click.option("--format", "-f", "output_format", default="terminal", show_default=True,
@@ -56,10 +56,15 @@ def command(baseline: tuple[Path, ...], candidate: tuple[Path, ...], spec_path: 
 
     Per measurement: the means, the delta, the spread across repeats and a
     regression flag by the spec's rules ("worse" follows the limit: for an
-    upper limit larger is worse). Exits 1 on any regression, 0 otherwise,
-    2 on bad input.
+    upper limit larger is worse). With two sweep folders (bench sweep, same seed):
+    per measurement the change in pass rate and in the values with their 95 %
+    intervals, samples paired by their knob values (docs/sweeps.md). Exits 1 on any
+    regression, 0 otherwise, 2 on bad input.
     """
     import sys
+
+    if any(p.is_dir() for p in (*baseline, *candidate)):
+        _compare_sweeps(baseline, candidate, spec_path, output_format, out_path)
 
     from bench.compare import compare_runs, spec_rules
     from bench.exit_codes import ExitCode
@@ -88,6 +93,43 @@ def command(baseline: tuple[Path, ...], candidate: tuple[Path, ...], spec_path: 
     text = render_comparison(comparison, fmt, colour=colour)
     if out_path is not None:
         write_output(out_path, text, OutputPolicy(inputs=inputs, force=force))
+        click.echo(f"wrote {out_path}", err=True)
+    else:
+        click.echo(text, nl=False)
+    raise SystemExit(int(ExitCode.FAIL if comparison.regressions else ExitCode.PASS))
+
+
+def _compare_sweeps(baseline: tuple[Path, ...], candidate: tuple[Path, ...],
+                    spec_path: Path | None, output_format: str, out_path: Path | None) -> None:
+    """Two sweep folders: the populations compared (bench.sweep.population_compare)."""
+    from bench.compare import spec_rules
+    from bench.errors import UsageError
+    from bench.exit_codes import ExitCode
+    from bench.scored_recording import load_spec_for
+    from bench.sweep.folder import read_plan
+    from bench.sweep.population_compare import (
+        compare_sweeps,
+        is_sweep_folder,
+        render_population_comparison,
+    )
+
+    folders = (*baseline, *candidate)
+    if len(baseline) != 1 or len(candidate) != 1 or not all(map(is_sweep_folder, folders)):
+        raise UsageError("expected recordings and run records, or one baseline and one "
+                         "candidate sweep folder (each with sweep.json), but got "
+                         + ", ".join(str(p) for p in folders))
+    fmt = output_format.strip().lower()
+    if fmt not in ("terminal", "json"):
+        raise UsageError(f"--format: expected terminal or json for sweep folders, but got "
+                         f"{output_format!r}")
+    if spec_path is None:  # the spec the baseline sweep ran with
+        planned = str(read_plan(baseline[0]).get("campaign", {}).get("spec") or "")
+        spec_path = Path(planned) if planned else None
+    comparison = compare_sweeps(baseline[0], candidate[0], spec_rules(load_spec_for(spec_path)))
+    text = render_population_comparison(comparison, fmt)
+    if out_path is not None:
+        out_path.parent.mkdir(parents=True, exist_ok=True)
+        out_path.write_text(text, encoding="utf-8")
         click.echo(f"wrote {out_path}", err=True)
     else:
         click.echo(text, nl=False)

@@ -92,13 +92,17 @@ def plan_document(spec: SweepSpec, samples: Sequence[Sample]) -> dict[str, Any]:
         "sampling": spec.sampling, "draws": spec.samples,
         "campaign": {"strategy": spec.campaign.strategy,
                      "procedures": list(spec.campaign.procedures),
-                     "spec": str(spec.campaign.spec_path or ""),
-                     "params": str(spec.campaign.params_path or ""),
+                     "spec": _resolved(spec.campaign.spec_path),
+                     "params": _resolved(spec.campaign.params_path),
                      "fingerprint": spec.campaign_fingerprint()},
         "knobs": [{"key": k.key, "distribution": k.distribution, "unit": k.unit,
                    "describe": k.describe()} for k in spec.knobs],
         "samples": [s.to_dict() for s in samples],
     }
+
+
+def _resolved(path: Path | None) -> str:
+    return "" if path is None else str(path.resolve())
 
 
 def prepare_folder(out_dir: Path, spec: SweepSpec, samples: Sequence[Sample]) -> Path:

@@ -5,9 +5,16 @@ Not a test module (no ``test_`` prefix); imported by tests/bench/test_sweep_*.py
 
 from __future__ import annotations
 
+import hashlib
 from pathlib import Path
 
+from bench.run_record import MeasurementRecord, ProcedureRecord, RunRecord
+from bench.sweep.folder import Manifest, sample_dir, write_manifest
+from bench.sweep.sampling import Sample
+from procedures.results import Outcome
 from procedures.spec import default_spec_path, load_spec
+
+LIMIT_N = 100.0
 
 SHORT_PROCEDURE = "minimum_force"
 
@@ -50,3 +57,26 @@ low = 0.003
 high = 0.005
 unit = "rad"
 """
+
+
+def fake_run(out: Path, sample: Sample, value: float, *, corrupt: bool = False) -> None:
+    """A sample done: a recording file, its run record and the manifest naming both."""
+    folder = sample_dir(out, sample)
+    folder.mkdir(parents=True)
+    recording = folder / "run_r0.mcap"
+    recording.write_bytes(f"recording of {sample.name}".encode())
+    sha = hashlib.sha256(recording.read_bytes()).hexdigest()
+    outcome = Outcome.PASS if value <= LIMIT_N else Outcome.FAIL
+    measurement = MeasurementRecord(name="force_amplitude", value=value, unit="N",
+                                    limit_low=None, limit_high=LIMIT_N, uncertainty=5.0,
+                                    outcome=outcome)
+    record = RunRecord(outcome=outcome, spec_hash="x", recording_path=str(recording),
+                       recording_sha256=sha, procedures=(ProcedureRecord(
+                           name="minimum_force", outcome=outcome,
+                           measurements=(measurement,)),))
+    record.save(folder / "run_r0.json")
+    if corrupt:
+        recording.write_bytes(b"changed after the run")
+    write_manifest(out, Manifest(sample=sample, outcome=outcome.value, reason="",
+                                 run_record="run_r0.json", recording="run_r0.mcap",
+                                 recording_sha256=sha, elapsed_s=1.0, worker="w"))

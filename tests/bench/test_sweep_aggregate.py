@@ -2,52 +2,21 @@
 
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
 import pytest
 from click.testing import CliRunner
-from sweep_support import BACKLASH_KNOB, write_sweep
+from sweep_support import BACKLASH_KNOB, LIMIT_N, fake_run, write_sweep
 
 from bench.cli import cli
-from bench.run_record import MeasurementRecord, ProcedureRecord, RunRecord
 from bench.sweep.aggregate import sensitivity, summarize, wilson
 from bench.sweep.folder import (
-    Manifest,
     prepare_folder,
-    sample_dir,
     write_failure,
-    write_manifest,
 )
 from bench.sweep.sampling import Sample, plan_samples
 from bench.sweep.spec import load_sweep_spec
-from procedures.results import Outcome
-
-LIMIT_N = 100.0
-
-
-def _fake_run(out: Path, sample: Sample, value: float, *, corrupt: bool = False) -> None:
-    """A sample done: a recording file, its run record and the manifest naming both."""
-    folder = sample_dir(out, sample)
-    folder.mkdir(parents=True)
-    recording = folder / "run_r0.mcap"
-    recording.write_bytes(f"recording of {sample.name}".encode())
-    sha = hashlib.sha256(recording.read_bytes()).hexdigest()
-    outcome = Outcome.PASS if value <= LIMIT_N else Outcome.FAIL
-    measurement = MeasurementRecord(name="force_amplitude", value=value, unit="N",
-                                    limit_low=None, limit_high=LIMIT_N, uncertainty=5.0,
-                                    outcome=outcome)
-    record = RunRecord(outcome=outcome, spec_hash="x", recording_path=str(recording),
-                       recording_sha256=sha, procedures=(ProcedureRecord(
-                           name="minimum_force", outcome=outcome,
-                           measurements=(measurement,)),))
-    record.save(folder / "run_r0.json")
-    if corrupt:
-        recording.write_bytes(b"changed after the run")
-    write_manifest(out, Manifest(sample=sample, outcome=outcome.value, reason="",
-                                 run_record="run_r0.json", recording="run_r0.mcap",
-                                 recording_sha256=sha, elapsed_s=1.0, worker="w"))
 
 
 @pytest.fixture
@@ -58,7 +27,7 @@ def folder(tmp_path: Path) -> tuple[Path, tuple[Sample, ...]]:
     prepare_folder(out, spec, samples)
     for sample in samples[:8]:  # value grows with the backlash: 60 N .. 140 N
         backlash = sample.parameters["load.backlash1_rad"]
-        _fake_run(out, sample, 60.0 + 80.0 * (backlash - 0.003) / 0.002,
+        fake_run(out, sample, 60.0 + 80.0 * (backlash - 0.003) / 0.002,
                   corrupt=sample.index == 7)
     write_failure(out, samples[8], "ParameterError: firmware.position_rate_hz: expected ...")
     return out, samples
