@@ -132,12 +132,24 @@ def _run_campaign(task: SampleTask, worker: str, started: float) -> Manifest:
     return manifest
 
 
+# what a campaign imports after its first command: imported with the kernels so the
+# worker's first task does not pay for it either
+_CAMPAIGN_MODULES = ("bench.campaign_run", "bench.recording.writer", "bench.recording.reader",
+                     "bench.reports.json_report", "drivers.client", "procedures.scoring",
+                     "procedures.registry", "virtual_hw.embedded")
+
+
 def warm_kernels() -> float:
-    """Load (or compile) the virtual actuator's numba kernels; returns the seconds taken."""
+    """Load (or compile) the virtual actuator's numba kernels and import the campaign's
+    modules; returns the seconds taken."""
+    import importlib
+
     from virtual_hw.parameters import load_config
     from virtual_hw.simulation import VirtualDrive
 
     started = time.monotonic()
     VirtualDrive(load_config()).advance(_WARM_DRIVE_US)
+    for module in _CAMPAIGN_MODULES:
+        importlib.import_module(module)
     return time.monotonic() - started
 
