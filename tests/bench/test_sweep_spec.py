@@ -142,3 +142,21 @@ def test_bad_sweep_and_campaign_tables_are_named(tmp_path: Path) -> None:
     with pytest.raises(SweepSpecError, match="expected valid TOML"):
         path.write_text("[sweep\n")
         load_sweep_spec(path)
+
+
+def test_bench_sweep_bad_input_is_one_line_and_exit_2(tmp_path: Path) -> None:
+    from click.testing import CliRunner
+
+    from bench.cli import cli
+
+    path = write_sweep(tmp_path, BACKLASH_KNOB)
+    cases = {
+        (str(tmp_path / "missing.toml"),): "expected a readable sweep file",
+        (str(path), "--samples", "0"): "--samples: expected a count >= 1, but got 0",
+        (str(path), "--workers", "0"): "expected a count >= 1, but got 0",
+    }
+    for args, expected in cases.items():
+        result = CliRunner().invoke(cli, ["sweep", *args])
+        assert result.exit_code == 2, result.output
+        assert expected in result.output
+        assert "Traceback" not in result.output
