@@ -81,7 +81,7 @@ class _Progress:
 
     def start(self, total: int, to_run: int, cluster: str) -> None:
         click.echo(f"bench sweep: {total} samples, {total - to_run} done before, {to_run} "
-                   f"to run on a {cluster}", err=True)
+                   f"to run ({cluster})", err=True)
         self._bar = click.progressbar(length=total, label="samples", show_eta=True,
                                       show_pos=True, file=sys.stderr)
         self._bar.__enter__()

@@ -157,7 +157,7 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, scheduler: str | None = None,
             rows[sample.index] = SampleRow(sample=sample, outcome=done.outcome,
                                            reason=done.reason, skipped=True,
                                            elapsed_s=done.elapsed_s, worker=done.worker)
-    cluster = "no cluster (every sample done)"
+    cluster = "no cluster: every sample done"
     if not todo:
         if on_start is not None:
             on_start(len(samples), 0, cluster)

@@ -140,11 +140,11 @@ def test_a_rerun_skips_the_samples_done_and_retries_the_failed(killed_sweep: Kil
             assert (sample_dir(killed_sweep.out, row.sample) / "failure-2.json").is_file()
 
 
-def test_the_command_resumes_without_a_cluster_when_all_is_done(killed_sweep: KilledSweep,
-                                                                tmp_path: Path) -> None:
+def test_the_command_reports_and_a_rerun_starts_no_cluster(killed_sweep: KilledSweep,
+                                                           tmp_path: Path) -> None:
     done = tmp_path / "done"
     spec = killed_sweep.spec
-    # only the samples that are done: a sweep of the good grid point's folder
+    # the good grid point only, into a new folder, on the test's scheduler
     sweep_file = Path(spec.source)
     text = sweep_file.read_text().replace("values = [2000.0, 3000.0]", "values = [2000.0]")
     one_point = tmp_path / "sweep.toml"
@@ -156,7 +156,7 @@ def test_the_command_resumes_without_a_cluster_when_all_is_done(killed_sweep: Ki
     assert result.exit_code in (0, 1), result.output
     assert (done / "report.html").is_file()
     rerun = CliRunner().invoke(cli, ["sweep", str(one_point), "--out", str(done)])
-    assert "3 done before, 0 to run" in rerun.output
+    assert "3 done before, 0 to run (no cluster: every sample done)" in rerun.output
     assert rerun.exit_code == result.exit_code
 
 
