@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -108,6 +108,7 @@ class MeasurementSummary:
     quantiles: dict[str, float]
     worst: tuple[WorstSample, ...]
     sensitivity: tuple[Sensitivity, ...]
+    by_grid: tuple[tuple[str, str, Rate], ...] = ()  # (grid knob, value, pass rate)
 
     @property
     def key(self) -> str:
@@ -123,6 +124,8 @@ class MeasurementSummary:
                        "parameters": w.parameters} for w in self.worst],
             "sensitivity": [{"knob": s.knob, "spearman_rho": s.rho, "p_value": s.p_value,
                              "samples": s.count} for s in self.sensitivity],
+            "pass_rate_by_grid_point": [{"knob": k, "value": v, **r.to_dict()}
+                                        for k, v, r in self.by_grid],
         }
 
 
@@ -137,6 +140,7 @@ class SweepSummary:
     results: tuple[SampleResult, ...]
     yield_rate: Rate
     measurements: tuple[MeasurementSummary, ...]
+    yield_by_grid: tuple[tuple[str, str, Rate], ...] = ()
 
     @property
     def outcome_counts(self) -> dict[str, int]:
@@ -155,6 +159,8 @@ class SweepSummary:
             "folder": self.out_dir, "knobs": list(self.knobs), "campaign": self.campaign,
             "samples": len(self.results), "outcomes": self.outcome_counts,
             "yield": self.yield_rate.to_dict(),
+            "yield_by_grid_point": [{"knob": k, "value": v, **r.to_dict()}
+                                    for k, v, r in self.yield_by_grid],
             "measurements": [m.to_dict() for m in self.measurements],
             "rows": [{"sample": r.sample.name, "index": r.sample.index,
                       "strategy": r.sample.strategy, "parameters": r.sample.parameters,
@@ -204,7 +210,8 @@ def summarize(out_dir: Path) -> SweepSummary:
         if result.record is not None:
             for procedure, m in result.record.measurements:
                 keys.setdefault((procedure, m.name), m)
-    measurements = tuple(_summarize_one(procedure, name, first, results)
+    grid = [str(k["key"]) for k in plan.get("knobs", []) if k.get("distribution") == "grid"]
+    measurements = tuple(_summarize_one(procedure, name, first, results, grid)
                          for (procedure, name), first in keys.items())
     passed = sum(1 for r in results if r.outcome == "PASS")
     return SweepSummary(
@@ -212,11 +219,25 @@ def summarize(out_dir: Path) -> SweepSummary:
         sampling=str(plan.get("sampling", "")), out_dir=str(out),
         knobs=tuple(plan.get("knobs", [])), campaign=dict(plan.get("campaign", {})),
         results=results, yield_rate=wilson(passed, len(results)),
-        measurements=measurements)
+        measurements=measurements,
+        yield_by_grid=_by_grid(results, grid, lambda r: r.outcome == "PASS"))
+
+
+def _by_grid(results: Sequence[SampleResult], grid: Sequence[str],
+             passed: Callable[[SampleResult], bool]) -> tuple[tuple[str, str, Rate], ...]:
+    """The pass rate at each value of each grid knob (e.g. per strategy)."""
+    out: list[tuple[str, str, Rate]] = []
+    for knob in grid:
+        values = list(dict.fromkeys(str(r.sample.parameters.get(knob)) for r in results))
+        for value in values:
+            group = [r for r in results if str(r.sample.parameters.get(knob)) == value]
+            out.append((knob, value, wilson(sum(1 for r in group if passed(r)), len(group))))
+    return tuple(out)
 
 
 def _summarize_one(procedure: str, name: str, first: MeasurementRecord,
-                   results: Sequence[SampleResult]) -> MeasurementSummary:
+                   results: Sequence[SampleResult], grid: Sequence[str] = ()
+                   ) -> MeasurementSummary:
     import numpy as np
 
     from bench.compare import badness
@@ -243,7 +264,13 @@ def _summarize_one(procedure: str, name: str, first: MeasurementRecord,
         limit_high=first.limit_high, informational=first.informational,
         rate=wilson(outcomes.get("PASS", 0), len(results)), outcomes=outcomes,
         quantiles=quantiles, worst=worst,
-        sensitivity=sensitivity([r.sample for r, _, _ in measured], values.tolist()))
+        sensitivity=sensitivity([r.sample for r, _, _ in measured], values.tolist()),
+        by_grid=_by_grid(results, grid, lambda r: _passed(r, procedure, name)))
+
+
+def _passed(result: SampleResult, procedure: str, name: str) -> bool:
+    m = result.measurement(procedure, name)
+    return m is not None and m.value is not None and m.outcome.value == "PASS"
 
 
 def knob_codes(samples: Sequence[Sample]) -> dict[str, list[float]]:

@@ -71,6 +71,7 @@ def _header_lines(summary: SweepSummary) -> list[str]:
     counts = ", ".join(f"{k} {v}" for k, v in sorted(summary.outcome_counts.items()))
     campaign = summary.campaign
     procedures = ", ".join(campaign.get("procedures") or []) or "all procedures"
+    by_grid = "; ".join(f"{k}={v} {rate_text(r)}" for k, v, r in summary.yield_by_grid)
     lines = [f"sweep {summary.name}: {len(summary.results)} samples ({counts}), "
              f"{summary.sampling}, seed {summary.seed}",
              f"campaign: {procedures}, strategy {campaign.get('strategy', '?')} "
@@ -78,6 +79,8 @@ def _header_lines(summary: SweepSummary) -> list[str]:
              "knobs: " + "; ".join(f"{k['key']} {k['describe']}" for k in summary.knobs),
              f"yield (runs with every counted measurement PASS): "
              f"{rate_text(summary.yield_rate)}"]
+    if by_grid:
+        lines.append(f"yield per grid point: {by_grid}")
     if summary.not_run:
         lines.append(f"{summary.not_run} sample(s) not run yet: rerun the sweep to "
                      "complete it")
@@ -89,6 +92,8 @@ def render_terminal(summary: SweepSummary) -> str:
     for m in summary.measurements:
         lines.append(f"{m.key}  limit {_limit(m)}")
         lines.append(f"  pass rate   {rate_text(m.rate)}")
+        for knob, value, rate in m.by_grid:
+            lines.append(f"    {knob}={value}: {rate_text(rate)}")
         lines.append(f"  values      {_quantile_text(m)}")
         lines.append(f"  sensitivity {_sensitivity_text(m)}")
         for w in m.worst:
@@ -111,7 +116,9 @@ def render_markdown(summary: SweepSummary) -> str:
     for m in summary.measurements:
         q = m.quantiles
         spread = f"{_num(q.get('q05'))} .. {_num(q.get('q95'))}" if q else "-"
-        lines.append(f"| {m.key} | {_limit(m)} | {rate_text(m.rate)} | "
+        rates = "<br>".join([rate_text(m.rate)] + [f"{k}={v}: {rate_text(r)}"
+                                                   for k, v, r in m.by_grid])
+        lines.append(f"| {m.key} | {_limit(m)} | {rates} | "
                      f"{_num(q.get('q50'))} | {spread} | {_sensitivity_text(m)} |")
     lines += ["", "## Worst samples", ""]
     for m in summary.measurements:

@@ -15,6 +15,7 @@ from bench.sweep.folder import (
     prepare_folder,
     write_failure,
 )
+from bench.sweep.report import render_terminal
 from bench.sweep.sampling import Sample, plan_samples
 from bench.sweep.spec import load_sweep_spec
 
@@ -103,3 +104,21 @@ def test_sweep_report_of_a_folder_that_is_not_a_sweep_is_a_usage_error(tmp_path:
     result = CliRunner().invoke(cli, ["sweep-report", str(tmp_path)])
     assert result.exit_code == 2
     assert "expected a sweep folder (with sweep.json)" in result.output
+
+
+def test_pass_rates_per_grid_point_split_the_strategies(tmp_path: Path) -> None:
+    knobs = BACKLASH_KNOB + '[knobs.strategy]\ndistribution = "grid"\n' \
+                            'values = ["parallel", "cross-coupled"]\n'
+    spec = load_sweep_spec(write_sweep(tmp_path, knobs, samples=4))
+    samples = plan_samples(spec)
+    out = tmp_path / "out"
+    prepare_folder(out, spec, samples)
+    for sample in samples:
+        fake_run(out, sample, 150.0 if sample.strategy == "parallel" else 50.0)
+    summary = summarize(out)
+    (m,) = summary.measurements
+    rates = {(k, v): (r.passed, r.count) for k, v, r in m.by_grid}
+    assert rates == {("strategy", "parallel"): (0, 4), ("strategy", "cross-coupled"): (4, 4)}
+    assert [(v, r.passed) for _, v, r in summary.yield_by_grid] == [("parallel", 0),
+                                                                    ("cross-coupled", 4)]
+    assert "strategy=cross-coupled: 100.0 % (4/4" in render_terminal(summary)
