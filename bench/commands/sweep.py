@@ -25,8 +25,11 @@ import click
                    "the same path). Default: a LocalCluster on this machine.")
 @click.option("--workers", type=int, default=None, metavar="N",
               help="LocalCluster worker processes (default: one per core).")
+@click.option("--retry-errors", is_flag=True,
+              help="Also run again the samples whose recorded run ended in ERROR (their "
+                   "manifest is set aside, their files kept).")
 def command(sweep_file: Path, samples: int | None, seed: int | None, out_dir: Path | None,
-            scheduler: str | None, workers: int | None) -> None:
+            scheduler: str | None, workers: int | None, retry_errors: bool) -> None:
     """Run one lockstep campaign per sample of SWEEP.toml and report the population.
 
     SWEEP.toml names distributions (normal, uniform, log-uniform, choice, grid) over
@@ -55,7 +58,8 @@ def command(sweep_file: Path, samples: int | None, seed: int | None, out_dir: Pa
     progress = _Progress()
     try:
         result = run_sweep(spec, out, scheduler=scheduler, workers=workers,
-                           on_start=progress.start, on_row=progress.row)
+                           on_start=progress.start, on_row=progress.row,
+                           retry_errors=retry_errors)
     except KeyboardInterrupt:
         progress.close()
         click.echo(f"bench sweep: interrupted; the samples done are kept in {out}: run the "

@@ -36,7 +36,13 @@ from distributed import Client, LocalCluster, as_completed
 from distributed.diagnostics.plugin import WorkerPlugin
 
 from bench.errors import UsageError
-from bench.sweep.folder import prepare_folder, verified_manifest, worker_label, write_failure
+from bench.sweep.folder import (
+    prepare_folder,
+    supersede_manifest,
+    verified_manifest,
+    worker_label,
+    write_failure,
+)
 from bench.sweep.sampling import Sample, plan_samples
 from bench.sweep.spec import SweepSpec
 from bench.sweep.task import ERROR, SampleRow, SampleTask, run_sample, warm_kernels
@@ -138,11 +144,14 @@ def sample_tasks(spec: SweepSpec, out_dir: Path, samples: tuple[Sample, ...]
 def run_sweep(spec: SweepSpec, out_dir: Path, *, scheduler: str | None = None,
               workers: int | None = None,
               on_row: Callable[[SampleRow], None] | None = None,
-              on_start: Callable[[int, int, str], None] | None = None) -> SweepResult:
+              on_start: Callable[[int, int, str], None] | None = None,
+              retry_errors: bool = False) -> SweepResult:
     """Run every sample of ``spec`` not done yet in ``out_dir`` (see the module docstring).
 
     ``on_start(total, to_run, cluster)`` is called once the plan is known, ``on_row``
-    for every sample's row (skipped ones first).
+    for every sample's row (skipped ones first). With ``retry_errors`` a sample whose
+    recorded run is ERROR (e.g. a host too loaded for the drive client's timeouts) runs
+    again; its manifest is set aside (:func:`bench.sweep.folder.supersede_manifest`).
     """
     out = Path(out_dir)
     samples = plan_samples(spec)
@@ -151,6 +160,9 @@ def run_sweep(spec: SweepSpec, out_dir: Path, *, scheduler: str | None = None,
     todo: list[Sample] = []
     for sample in samples:
         done = verified_manifest(out, sample)
+        if done is not None and retry_errors and done.outcome == ERROR:
+            supersede_manifest(out, sample)
+            done = None
         if done is None:
             todo.append(sample)
         else:

@@ -5,6 +5,7 @@
         <UTC>_<dut>_<strategy>_r0.mcap   its recording (``bench run``'s name)
         <UTC>_<dut>_<strategy>_r0.json   its run record
         sample.json                      its manifest: written last, exclusively
+        sample.superseded-<k>.json       a manifest set aside by --retry-errors
         failure-<k>.json                 a failed attempt's reason (kept, never rewritten)
     DIR/report.{json,md,html}            the sweep report (bench sweep-report)
 
@@ -175,6 +176,24 @@ def verified_manifest(out_dir: Path, sample: Sample) -> Manifest | None:
 def write_manifest(out_dir: Path, manifest: Manifest) -> Path:
     return write_exclusive(sample_dir(out_dir, manifest.sample) / MANIFEST_NAME,
                            manifest.to_dict())
+
+
+def supersede_manifest(out_dir: Path, sample: Sample) -> Path:
+    """Set a done sample's manifest aside (``sample.superseded-<k>.json``) so the sample
+    runs again: the file is renamed, never rewritten or removed, and the run it names
+    stays in the folder."""
+    folder = sample_dir(out_dir, sample)
+    current = folder / MANIFEST_NAME
+    for attempt in range(1, 10_000):
+        target = folder / f"sample.superseded-{attempt}.json"
+        try:
+            os.link(current, target)  # fails if target exists: nothing is overwritten
+        except FileExistsError:
+            continue
+        current.unlink()
+        return target
+    raise SweepFolderError(f"{folder}: expected fewer than 10000 superseded manifests, but "
+                           "got more")
 
 
 def write_failure(out_dir: Path, sample: Sample, reason: str, worker: str = "") -> Path:

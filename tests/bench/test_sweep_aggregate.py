@@ -13,6 +13,9 @@ from bench.cli import cli
 from bench.sweep.aggregate import sensitivity, summarize, wilson
 from bench.sweep.folder import (
     prepare_folder,
+    sample_dir,
+    supersede_manifest,
+    verified_manifest,
     write_failure,
 )
 from bench.sweep.report import render_terminal
@@ -122,3 +125,18 @@ def test_pass_rates_per_grid_point_split_the_strategies(tmp_path: Path) -> None:
     assert [(v, r.passed) for _, v, r in summary.yield_by_grid] == [("parallel", 0),
                                                                     ("cross-coupled", 4)]
     assert "strategy=cross-coupled: 100.0 % (4/4" in render_terminal(summary)
+
+
+def test_a_superseded_manifest_is_set_aside_never_rewritten(
+        folder: tuple[Path, tuple[Sample, ...]]) -> None:
+    out, samples = folder
+    sample = samples[0]
+    manifest = sample_dir(out, sample) / "sample.json"
+    before = manifest.read_bytes()
+    assert verified_manifest(out, sample) is not None
+    aside = supersede_manifest(out, sample)
+    assert aside.name == "sample.superseded-1.json" and aside.read_bytes() == before
+    assert verified_manifest(out, sample) is None  # the sample runs again
+    assert (sample_dir(out, sample) / "run_r0.mcap").is_file()  # its evidence stays
+    manifest.write_bytes(before)  # a new run's manifest
+    assert supersede_manifest(out, sample).name == "sample.superseded-2.json"
