@@ -50,6 +50,9 @@ from bench.sweep.task import ERROR, SampleRow, SampleTask, run_sample, warm_kern
 WARM_PLUGIN_NAME = "bench-warm-kernels"
 SCHEDULER_CONNECT_TIMEOUT_S = 30  # a backstop for an unreachable address, never a verdict
 LOCAL_HOST = "127.0.0.1"
+# The workers' statistical profiler samples every thread's stack every 10 ms under the
+# GIL the campaign's drive client needs; a sweep has no use for it (dashboard profiles).
+LOCAL_WORKER_CONFIG = {"distributed.worker.profile.enabled": False}
 
 
 class WarmKernelsPlugin(WorkerPlugin):
@@ -117,9 +120,12 @@ def dask_client(scheduler: str | None = None, workers: int | None = None
     count = default_worker_count() if workers is None else workers
     if count < 1:
         raise UsageError(f"--workers: expected a count >= 1, but got {count}")
-    cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
-                           host=LOCAL_HOST, dashboard_address=f"{LOCAL_HOST}:0",
-                           silence_logs=logging.ERROR)
+    import dask
+
+    with dask.config.set(LOCAL_WORKER_CONFIG):  # the nannies hand it to their workers
+        cluster = LocalCluster(n_workers=count, threads_per_worker=1, processes=True,
+                               host=LOCAL_HOST, dashboard_address=f"{LOCAL_HOST}:0",
+                               silence_logs=logging.ERROR)
     try:
         client = Client(cluster)
         try:

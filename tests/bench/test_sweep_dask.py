@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import dask
 import pytest
 from click.testing import CliRunner
 from distributed import Client, LocalCluster
@@ -174,6 +175,8 @@ def test_the_local_cluster_has_the_workers_asked_for_on_loopback() -> None:
         assert info["address"].startswith("tcp://127.0.0.1:")
         assert all(a.startswith("tcp://127.0.0.1:") for a in workers)
         assert all(w["nthreads"] == 1 for w in workers.values())
+        profiling = client.run(lambda: dask.config.get("distributed.worker.profile.enabled"))
+        assert list(profiling.values()) == [False, False]
 
 
 def test_bench_help_and_other_commands_do_not_import_dask() -> None:
