@@ -92,18 +92,18 @@ def test_the_hash_covers_the_campaign_files(tmp_path: Path) -> None:
     ('[knobs."load.nosuch"]\ndistribution = "uniform"\nlow = 1\nhigh = 2\n',
      "knobs.load.nosuch: expected a key of [load]"),
     ('[knobs."load.backlash1_rad"]\ndistribution = "uniform"\nlow = 0.1\nhigh = 0.6\n'
-     'unit = "rad"\n', "knobs.load.backlash1_rad.high: load.backlash1_rad: expected float "
-                       "in [0, 0.5]"),
+     'unit = "rad"\n', "knobs.load.backlash1_rad.high: load.backlash1_rad: expected a value "
+                       "in [0, 0.5] rad"),
     ('[knobs."load.backlash1_rad"]\ndistribution = "uniform"\nlow = 0.001\nhigh = 0.002\n'
      'unit = "deg"\n', "knobs.load.backlash1_rad.unit: expected 'rad (half gap)'"),
     ('[knobs."motor.inertia1_kg_m2"]\ndistribution = "normal"\nmean = 4e-4\nstd = 1e-4\n'
      'unit = "kg m^2"\n', "(mean - 5 std (give low = ... to truncate)): motor.inertia1_kg_m2: "
-                          "expected float > 0"),
+                          "expected a value in"),
     ('[knobs."sensors.encoder_bits"]\ndistribution = "uniform"\nlow = 12\nhigh = 16\n'
      'unit = "bits"\n', "expected choice or grid for the integer or text knob"),
     ('[knobs."sensors.encoder_bits"]\ndistribution = "choice"\nvalues = [12, 30]\n'
      'unit = "bits"\n', "knobs.sensors.encoder_bits.values: sensors.encoder_bits: expected "
-                        "int in [4, 24] (bits), but got 30"),
+                        "a value in [4, 24] bits"),
     ('[knobs.strategy]\ndistribution = "choice"\nvalues = ["parallel", "sideways"]\n',
      "knobs.strategy.values: expected a strategy"),
     ('[knobs."load.backlash1_rad"]\ndistribution = "triangle"\n',
