@@ -34,7 +34,7 @@ from drivers.drive_records import (
     enum_or_int,
     format_drive_time,
 )
-from drivers.e2e import FrameStats
+from drivers.e2e import FrameStats, next_counter
 from drivers.errors import (
     BusError,
     CommandInvalid,
@@ -217,7 +217,7 @@ class DriveClient:
         try:
             data = self.codec.encode("Heartbeat", {"BenchState": int(self._bench_state)},
                                      self._heartbeat_counter)
-            self._heartbeat_counter = (self._heartbeat_counter + 1) % 16
+            self._heartbeat_counter = next_counter(self._heartbeat_counter)
             msg.data[:] = data
             self._dispatch(self._sent_copy(msg))
         except Exception:  # never let the heartbeat thread die
@@ -333,11 +333,13 @@ class DriveClient:
                                                 float(phase_deg))
         self.limits.check(amplitude_n, frequency_hz, phase_deg)
         # quantise to the DBC resolution without crossing a limit
-        frequency_q = round(frequency_hz, 3)
-        amplitude_q = round(amplitude_n, 1)
+        quantize = self.codec.quantize
+        frequency_q = quantize("ForceCommand", "Frequency", frequency_hz)
+        amplitude_q = quantize("ForceCommand", "Amplitude", amplitude_n)
         if amplitude_q > self.limits.max_amplitude_n(frequency_q):
-            amplitude_q = round(amplitude_q - 0.1, 1)
-        phase_q = round(phase_deg, 2) % 360.0
+            amplitude_q = quantize("ForceCommand", "Amplitude", amplitude_q - self.codec.resolution(
+                "ForceCommand", "Amplitude"))
+        phase_q = quantize("ForceCommand", "Phase", phase_deg) % 360.0
         return self._send_command(
             "ForceCommand", {"Amplitude": amplitude_q, "Frequency": frequency_q,
                              "Phase": phase_q}, CommandKind.FORCE,

@@ -16,10 +16,11 @@ here; the DBC is the only definition of the wire format. Two paths:
 from __future__ import annotations
 
 import importlib.resources
-from collections.abc import Mapping
+import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import can
 import cantools
@@ -27,13 +28,21 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.e2e import (
-    ROW_CHECKS,
+    CHECK_CODE,
+    FRAME_CHECKS,
+    LOST_STAT,
+    SKIPPED,
+    USABLE_CODES,
+    ClassifiedFrames,
     CounterTracker,
     FrameCheck,
     FrameStats,
     check_counter_rows,
+    counter_of,
+    counter_values,
     crc8,
     crc8_rows,
+    next_counter,
 )
 from drivers.errors import ProtocolError
 from drivers.scalar_codec import ScalarMessageCodec
@@ -41,6 +50,9 @@ from drivers.scalar_codec import ScalarMessageCodec
 CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "Counter"
 E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
+IntValues = TypeVar("IntValues", int, npt.NDArray[np.int64])
+DRIVE_TIME_SIGNAL = "DriveTime"  # the drive's clock in us, modulo 2**length of the field
+DRIVE_TIME_LOW_SIGNAL = "DriveTimeLow"  # its low bits only (placed by the receiver)
 
 
 def dbc_path() -> Path:
@@ -85,6 +97,19 @@ class SignalLayout:
     def integral(self) -> bool:
         return self.scale == 1 and self.offset == 0
 
+    @property
+    def raw_range(self) -> tuple[int, int]:
+        """The smallest and largest raw value the field holds."""
+        if self.signed:
+            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
+        return 0, (1 << self.length) - 1
+
+    @property
+    def carried_range(self) -> tuple[float, float]:
+        """The physical range the field's bits carry: its raw limits times scale plus offset."""
+        lo, hi = self.raw_range
+        return lo * self.scale + self.offset, hi * self.scale + self.offset
+
 
 @dataclass(frozen=True)
 class _MatrixLayout:
@@ -98,6 +123,7 @@ class _MatrixLayout:
     high: npt.NDArray[np.int64]
     mask: npt.NDArray[np.int64]
     shift: npt.NDArray[np.uint64]
+    counter_shift: np.uint64
 
 
 @dataclass(frozen=True)
@@ -198,7 +224,7 @@ class Codec:
                                     if not s.multiplexer_ids}
         values.update(signals)
         values[CRC_SIGNAL] = 0
-        values[COUNTER_SIGNAL] = counter % 16
+        values[COUNTER_SIGNAL] = int(counter_values(counter))
         try:
             data = bytearray(message.encode(values, strict=True, scaling=True))
         except Exception as exc:
@@ -264,7 +290,7 @@ class Codec:
             if sig.name == CRC_SIGNAL:
                 continue
             if sig.name == COUNTER_SIGNAL:
-                raw = counter_arr % 16
+                raw = counter_values(counter_arr)
             else:
                 if sig.name not in columns:
                     raise ProtocolError(f"encode_rows({name}): missing column {sig.name!r}")
@@ -308,6 +334,82 @@ class Codec:
                 columns[sig.name] = values * sig.scale + sig.offset
         return columns, crc_ok
 
+    def signal_rows(self, name: str, signal: str,
+                    rows: npt.NDArray[np.uint8]) -> npt.NDArray[np.int64]:
+        """The raw field of ``signal`` (sign-extended, unscaled) in each of ``rows``:
+        ``(n, w)`` frames of message ``name``, ``w <= 8`` (zero padded or the DLC)."""
+        sig = self._signal(name, signal)
+        n = rows.shape[0]
+        padded = np.zeros((n, 8), dtype=np.uint8)
+        padded[:, : rows.shape[1]] = rows
+        word = padded.view("<u8").reshape(n)
+        raw = ((word >> np.uint64(sig.start)) & np.uint64((1 << sig.length) - 1)).astype(np.int64)
+        if sig.signed:
+            raw = np.where(raw >= (1 << (sig.length - 1)), raw - (1 << sig.length), raw)
+        return raw
+
+    def drive_time_layout(self, name: str) -> SignalLayout | None:
+        """The drive-time field of message ``name``: its full ``DriveTime`` (the drive's
+        clock modulo 2**length) or its ``DriveTimeLow`` (the low bits); ``None`` if it has
+        neither. :mod:`drivers.drive_time` places either on the full timeline."""
+        by_name = {s.name: s for s in self.layout(name)}
+        for signal in (DRIVE_TIME_SIGNAL, DRIVE_TIME_LOW_SIGNAL):
+            sig = by_name.get(signal)
+            if sig is not None and sig.integral and not sig.signed:
+                return sig
+        return None
+
+    def multiplexing(self, name: str) -> tuple[str | None, dict[str, frozenset[int]]]:
+        """The multiplexer signal of message ``name`` (``None`` if it has none) and, per
+        multiplexed signal, the multiplexer values whose frames carry it."""
+        message = self.message(name)
+        mux = next((str(s.name) for s in message.signals if s.is_multiplexer), None)
+        pages = {str(s.name): frozenset(int(i) for i in s.multiplexer_ids)
+                 for s in message.signals if s.multiplexer_ids}
+        return mux, pages
+
+    def resolution(self, name: str, signal: str) -> float:
+        """The physical value of one raw step of ``signal`` (its DBC scale)."""
+        return abs(self._signal(name, signal).scale)
+
+    def quantize(self, name: str, signal: str, value: float) -> float:
+        """``value`` rounded to the resolution of ``signal`` (a power-of-ten scale rounds
+        to its decimals, so 0.1 N steps give the shortest decimal values)."""
+        sig = self._signal(name, signal)
+        step = abs(sig.scale)
+        decimals = -math.log10(step)
+        if decimals >= 0 and decimals == int(decimals):
+            return round(value - sig.offset, int(decimals)) + sig.offset
+        return round((value - sig.offset) / step) * step + sig.offset
+
+    def wrap_field(self, name: str, signal: str, values: IntValues) -> IntValues:
+        """Integer ``values`` reduced modulo the field of ``signal`` (``2 ** length``): what
+        the frame carries of a wider counter or clock (e.g. the low bits of drive time)."""
+        return values % (1 << self._signal(name, signal).length)
+
+    def wrap_scaled(self, name: str, signal: str,
+                    values: npt.ArrayLike) -> npt.NDArray[np.float64]:
+        """Physical ``values`` rounded to the resolution of ``signal`` and wrapped modulo
+        its field (an angle of a full-turn field: 359.999 deg reads as 0)."""
+        sig = self._signal(name, signal)
+        raw = np.rint((np.asarray(values, dtype=np.float64) - sig.offset) / sig.scale)
+        wrapped: npt.NDArray[np.float64] = (raw % (1 << sig.length)) * sig.scale + sig.offset
+        return wrapped
+
+    def cycle_time_us(self, name: str) -> int | None:
+        """The DBC cycle time of message ``name`` (``GenMsgCycleTime``) in us; ``None`` for
+        messages sent on event only."""
+        cycle = self.message(name).cycle_time
+        return None if not cycle else int(cycle) * 1000
+
+    def _signal(self, name: str, signal: str) -> SignalLayout:
+        for sig in self.layout(name):
+            if sig.name == signal:
+                return sig
+        raise ProtocolError(f"expected a signal of {name} "
+                            f"({', '.join(s.name for s in self.layout(name))}), "
+                            f"but got {signal!r}")
+
     # -- internals ---------------------------------------------------------
     def _matrix_layout(self, name: str) -> _MatrixLayout | None:
         """Per-message constants for encoding all signals in a few 2-D numpy operations."""
@@ -321,11 +423,11 @@ class Codec:
                 integral=np.array([s.integral for s in sigs]),
                 scale=np.array([s.scale for s in sigs]),
                 offset=np.array([s.offset for s in sigs]),
-                low=np.array([-(1 << (s.length - 1)) if s.signed else 0 for s in sigs]),
-                high=np.array([(1 << (s.length - 1)) - 1 if s.signed else (1 << s.length) - 1
-                               for s in sigs]),
+                low=np.array([s.raw_range[0] for s in sigs]),
+                high=np.array([s.raw_range[1] for s in sigs]),
                 mask=np.array([(1 << s.length) - 1 for s in sigs], dtype=np.int64),
                 shift=np.array([s.start for s in sigs], dtype=np.uint64),
+                counter_shift=np.uint64(self._counter_layout(name).start),
             )
         self._matrix[name] = layout
         return layout
@@ -344,8 +446,9 @@ class Codec:
         if not np.all((raw_f >= m.low) & (raw_f <= m.high)):  # also catches NaN
             return None
         raw = raw_f.astype(np.int64)
-        word = np.bitwise_or.reduce((raw & m.mask).astype(np.uint64) << m.shift, axis=1)
-        word |= (counters % 16).astype(np.uint64) << np.uint64(8)
+        word: npt.NDArray[np.uint64] = np.bitwise_or.reduce(
+            (raw & m.mask).astype(np.uint64) << m.shift, axis=1)
+        word |= counter_values(counters).astype(np.uint64) << m.counter_shift
         return word
 
     def _to_raw(
@@ -357,17 +460,18 @@ class Codec:
             raw = values.astype(np.int64)
         else:
             raw = np.rint((values.astype(np.float64) - sig.offset) / sig.scale).astype(np.int64)
-        lo = -(1 << (sig.length - 1)) if sig.signed else 0
-        hi = (1 << (sig.length - 1)) - 1 if sig.signed else (1 << sig.length) - 1
+        lo, hi = sig.raw_range
         if n and (raw.min() < lo or raw.max() > hi):
             bad = values[(raw < lo) | (raw > hi)][0]
-            phys_lo = lo * sig.scale + sig.offset
-            phys_hi = hi * sig.scale + sig.offset
+            phys_lo, phys_hi = sig.carried_range
             raise ProtocolError(
                 f"{name}.{sig.name}: expected a value in [{phys_lo:g}, {phys_hi:g}] {sig.unit}, "
                 f"but got {float(bad):g}"
             )
         return raw
+
+    def _counter_layout(self, name: str) -> SignalLayout:
+        return next(s for s in self._layouts[name] if s.name == COUNTER_SIGNAL)
 
     @staticmethod
     def _signal_layout(message: Any, sig: Any) -> SignalLayout:
@@ -401,9 +505,10 @@ class Transmitter:
         self._counters: dict[str, int] = {}
 
     def next_counter(self, name: str) -> int:
-        value = self._counters.get(name, -1) + 1
-        self._counters[name] = value % 16
-        return value % 16
+        previous = self._counters.get(name)
+        value = 0 if previous is None else next_counter(previous)
+        self._counters[name] = value
+        return value
 
     def message(self, name: str, signals: Mapping[str, float] | None = None) -> can.Message:
         """A ready-to-send python-can message for ``name``."""
@@ -431,9 +536,9 @@ class Receiver:
         lost = 0
         if check is FrameCheck.OK:
             tracker = self._trackers.setdefault(frame_id, CounterTracker())
-            check, lost = tracker.check(data[1] & 0x0F)
+            check, lost = tracker.check(counter_of(data))
         signals = self.codec.decode(frame_id, data) if check.usable else None
-        self._count(name, check, lost)
+        self.stats.add(name, check, 1, lost)
         return ReceivedFrame(name=name, frame_id=frame_id, timestamp=float(msg.timestamp),
                              check=check, lost_before=lost, signals=signals, data=data)
 
@@ -455,35 +560,34 @@ class Receiver:
         lost = np.zeros(n, dtype=np.int64)
         good = np.flatnonzero(crc_ok)
         tracker = self._trackers.setdefault(frame_id, CounterTracker())
-        codes, good_lost = check_counter_rows(tracker, columns["Counter"][good])
-        usable[good] = codes <= 1  # OK or LOST_BEFORE
+        codes, good_lost = check_counter_rows(tracker, columns[COUNTER_SIGNAL][good])
+        usable[good] = np.isin(codes, USABLE_CODES)
         lost[good] = good_lost
-        counts = np.bincount(codes, minlength=len(ROW_CHECKS))
-        if n:
-            self._count_many(name, {
-                "ok": int(counts[0] + counts[1]), "repeated": int(counts[2]),
-                "out_of_order": int(counts[3]), "bad_crc": n - int(good.shape[0]),
-            }, int(good_lost.sum()))
+        stats = self.stats
+        stats.add(name, FrameCheck.BAD_CRC, n - int(good.shape[0]))
+        for code, times in enumerate(np.bincount(codes, minlength=len(FRAME_CHECKS)).tolist()):
+            stats.add(name, FRAME_CHECKS[code], times)
+        stats.add_count(name, LOST_STAT, int(good_lost.sum()))
         return ReceivedRows(name=name, frame_id=frame_id, usable=usable, lost_before=lost,
                             columns=columns)
 
-    def _count(self, name: str, check: FrameCheck, lost: int) -> None:
-        self._count_many(name, {_STAT_KEYS[check]: 1}, lost)
 
-    def _count_many(self, name: str, counts: Mapping[str, int], lost: int) -> None:
-        stats = self.stats
-        per = stats.per_message.setdefault(name, {})
-        for key, count in counts.items():
-            if count:
-                setattr(stats, key, getattr(stats, key) + count)
-                per[key] = per.get(key, 0) + count
-        if lost:
-            stats.lost += lost
-            per["lost"] = per.get("lost", 0) + lost
-
-
-_STAT_KEYS = {
-    FrameCheck.OK: "ok", FrameCheck.LOST_BEFORE: "ok", FrameCheck.REPEATED: "repeated",
-    FrameCheck.OUT_OF_ORDER: "out_of_order", FrameCheck.BAD_CRC: "bad_crc",
-    FrameCheck.WRONG_LENGTH: "wrong_length", FrameCheck.UNKNOWN_ID: "unknown_id",
-}
+def classify_messages(codec: Codec, messages: Iterable[can.Message]) -> ClassifiedFrames:
+    """The E2E outcome of each of ``messages`` (in arrival order), as a :class:`Receiver`
+    per direction gives it: one counter stream per (direction, ID); error and remote frames
+    are not classified (:data:`~drivers.e2e.SKIPPED`). Log times from the timestamps."""
+    receivers = {True: Receiver(codec), False: Receiver(codec)}
+    rows: list[tuple[int, bool, int, int, int]] = []
+    for msg in messages:
+        code, lost = SKIPPED, 0
+        if not msg.is_error_frame and not msg.is_remote_frame:
+            frame = receivers[bool(msg.is_rx)].receive(msg)
+            code, lost = CHECK_CODE[frame.check], frame.lost_before
+        rows.append((int(msg.arbitration_id), bool(msg.is_rx), code, lost,
+                     round(float(msg.timestamp) * 1e9)))
+    return ClassifiedFrames(
+        frame_id=np.array([r[0] for r in rows], dtype=np.int64),
+        is_rx=np.array([r[1] for r in rows], dtype=bool),
+        code=np.array([r[2] for r in rows], dtype=np.int8),
+        lost_before=np.array([r[3] for r in rows], dtype=np.int64),
+        log_time_ns=np.array([r[4] for r in rows], dtype=np.int64))

@@ -22,6 +22,7 @@ loss count then being a lower bound).
 from __future__ import annotations
 
 import enum
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -30,7 +31,10 @@ import numpy.typing as npt
 CRC8_POLY = 0x1D
 CRC8_INIT = 0xFF
 CRC8_XOR_OUT = 0xFF
+CRC_BYTE = 0  # the CRC is this data byte
+COUNTER_BYTE = 1  # the counter is the low nibble of this data byte
 COUNTER_MODULO = 16
+COUNTER_MASK = COUNTER_MODULO - 1
 MAX_DELTA = 7
 
 
@@ -120,8 +124,55 @@ def crc8_rows(frame_id: int, rows: npt.NDArray[np.uint8]) -> npt.NDArray[np.uint
     return crc
 
 
+def crc8_id_states(frame_ids: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """:func:`crc8_id_state` of many frame IDs at once."""
+    ids = np.asarray(frame_ids, dtype=np.int64)
+    crc = np.full(ids.shape, CRC8_INIT, dtype=np.uint8)
+    for shift in (0, 8):
+        crc = _TABLE_NP[crc ^ ((ids >> shift) & 0xFF).astype(np.uint8)]
+    return crc
+
+
+def crc8_mixed_rows(id_states: npt.NDArray[np.uint8], rows: npt.NDArray[np.uint8],
+                    lengths: npt.ArrayLike) -> npt.NDArray[np.uint8]:
+    """:func:`crc8` of frames of different IDs and lengths: ``rows`` ``(n, width)`` zero
+    padded, each frame's bytes 1..length-1 from its :func:`crc8_id_states` entry (one table
+    lookup per column; frames longer than ``width`` need :func:`crc8` of their data)."""
+    length = np.asarray(lengths, dtype=np.int64)
+    crc = np.asarray(id_states, dtype=np.uint8)
+    for col in range(1, rows.shape[1]):
+        crc = np.where(col < length, _TABLE_NP[crc ^ rows[:, col]], crc)
+    out: npt.NDArray[np.uint8] = crc ^ np.uint8(CRC8_XOR_OUT)
+    return out
+
+
+def counter_of(data: bytes | bytearray | memoryview) -> int:
+    """The rolling counter of one frame's data."""
+    return data[COUNTER_BYTE] & COUNTER_MASK
+
+
+def counters_of(second_bytes: npt.NDArray[np.uint8]) -> npt.NDArray[np.int64]:
+    """The rolling counters of many frames from their data byte 1 (:data:`COUNTER_BYTE`)."""
+    return (np.asarray(second_bytes) & COUNTER_MASK).astype(np.int64)
+
+
+def next_counter(counter: int) -> int:
+    """The counter a transmitter puts on the frame after one with ``counter``."""
+    return (counter + 1) % COUNTER_MODULO
+
+
+def counter_values(counters: npt.ArrayLike) -> npt.NDArray[np.int64]:
+    """Counter values (any integers) reduced to what the 4-bit field carries."""
+    return np.asarray(counters, dtype=np.int64) % COUNTER_MODULO
+
+
 class FrameCheck(enum.Enum):
-    """Outcome of checking one received frame."""
+    """Outcome of checking one received frame.
+
+    Every classification (scalar, batch, recorder, reader) codes outcomes as indexes into
+    :data:`FRAME_CHECKS` (this order) and counts them under :attr:`stat_name`, so a new
+    outcome is one member here (and where it is decided).
+    """
 
     OK = "ok"
     LOST_BEFORE = "lost_before"  # frame good, but frames before it were lost
@@ -136,37 +187,123 @@ class FrameCheck(enum.Enum):
         """True when the frame's values may be handed to the caller."""
         return self in (FrameCheck.OK, FrameCheck.LOST_BEFORE)
 
+    @property
+    def stat_name(self) -> str:
+        """The :class:`FrameStats` count this outcome adds to (usable frames: ``ok``)."""
+        return "ok" if self.usable else self.value
 
-@dataclass
+
+FRAME_CHECKS: tuple[FrameCheck, ...] = tuple(FrameCheck)
+CHECK_CODE: dict[FrameCheck, int] = {check: code for code, check in enumerate(FRAME_CHECKS)}
+USABLE_CODES: tuple[int, ...] = tuple(CHECK_CODE[c] for c in FRAME_CHECKS if c.usable)
+REJECTED_CHECKS: tuple[FrameCheck, ...] = tuple(c for c in FRAME_CHECKS if not c.usable)
+SKIPPED = -1  # code of frames that are not classified (error and remote frames)
+LOST_STAT = "lost"
+STAT_NAMES: tuple[str, ...] = ("ok", LOST_STAT, *dict.fromkeys(
+    c.stat_name for c in REJECTED_CHECKS))
+_OK = CHECK_CODE[FrameCheck.OK]
+_LOST_BEFORE = CHECK_CODE[FrameCheck.LOST_BEFORE]
+_REPEATED = CHECK_CODE[FrameCheck.REPEATED]
+_OUT_OF_ORDER = CHECK_CODE[FrameCheck.OUT_OF_ORDER]
+
+
+@dataclass(init=False)
 class FrameStats:
-    """Counts of received frames by outcome (mutable: owned by one receiver)."""
+    """Counts of received frames by outcome, in all and per message (mutable: owned by one
+    receiver). Counts are kept by stat name (:data:`STAT_NAMES`): ``ok`` (usable frames),
+    ``lost`` (frames that never arrived) and one per rejecting :class:`FrameCheck`.
+    """
 
-    ok: int = 0
-    lost: int = 0
-    repeated: int = 0
-    out_of_order: int = 0
-    bad_crc: int = 0
-    wrong_length: int = 0
-    unknown_id: int = 0
+    totals: dict[str, int]
     per_message: dict[str, dict[str, int]] = field(default_factory=dict)
+
+    def __init__(self, totals: Mapping[str, int] | None = None,
+                 per_message: Mapping[str, Mapping[str, int]] | None = None,
+                 **counts: int) -> None:
+        given = {**(totals or {}), **counts}
+        unknown = sorted(set(given) - set(STAT_NAMES))
+        if unknown:
+            raise TypeError(f"expected frame stats named {', '.join(STAT_NAMES)}, "
+                            f"but got {', '.join(unknown)}")
+        self.totals = {name: int(given.get(name, 0)) for name in STAT_NAMES}
+        self.per_message = {str(k): {str(n): int(c) for n, c in v.items()}
+                            for k, v in (per_message or {}).items()}
+
+    def add(self, message: str, check: FrameCheck, times: int = 1, lost: int = 0) -> None:
+        """Count ``times`` frames of ``message`` with outcome ``check`` (and ``lost`` frames
+        that went missing before them)."""
+        self.add_count(message, check.stat_name, times)
+        self.add_count(message, LOST_STAT, lost)
+
+    def add_count(self, message: str, stat: str, times: int) -> None:
+        """Add ``times`` to the count ``stat`` (one of :data:`STAT_NAMES`) of ``message``."""
+        if not times:
+            return
+        self.totals[stat] += times
+        per = self.per_message.setdefault(message, {})
+        per[stat] = per.get(stat, 0) + times
+
+    def count(self, stat: str) -> int:
+        """The total of ``stat`` (one of :data:`STAT_NAMES`)."""
+        return self.totals[stat]
+
+    @property
+    def ok(self) -> int:
+        return self.totals["ok"]
+
+    @property
+    def lost(self) -> int:
+        return self.totals[LOST_STAT]
+
+    @property
+    def repeated(self) -> int:
+        return self.totals[FrameCheck.REPEATED.stat_name]
+
+    @property
+    def out_of_order(self) -> int:
+        return self.totals[FrameCheck.OUT_OF_ORDER.stat_name]
+
+    @property
+    def bad_crc(self) -> int:
+        return self.totals[FrameCheck.BAD_CRC.stat_name]
+
+    @property
+    def wrong_length(self) -> int:
+        return self.totals[FrameCheck.WRONG_LENGTH.stat_name]
+
+    @property
+    def unknown_id(self) -> int:
+        return self.totals[FrameCheck.UNKNOWN_ID.stat_name]
 
     @property
     def errors(self) -> int:
         """Frames that were refused (not counting the lost ones, which never arrived)."""
-        return (
-            self.repeated + self.out_of_order + self.bad_crc + self.wrong_length + self.unknown_id
-        )
+        return sum(self.totals[name] for name in STAT_NAMES[2:])
 
     def as_dict(self) -> dict[str, int]:
-        return {
-            "ok": self.ok,
-            "lost": self.lost,
-            "repeated": self.repeated,
-            "out_of_order": self.out_of_order,
-            "bad_crc": self.bad_crc,
-            "wrong_length": self.wrong_length,
-            "unknown_id": self.unknown_id,
-        }
+        return dict(self.totals)
+
+
+@dataclass(frozen=True)
+class ClassifiedFrames:
+    """Per-frame E2E outcomes of a sequence of frames (e.g. a recording), as aligned arrays.
+
+    ``code`` indexes :data:`FRAME_CHECKS` (:data:`SKIPPED`: error and remote frames, not
+    classified); ``lost_before`` is the number of frames lost before each one.
+    """
+
+    frame_id: npt.NDArray[np.int64]
+    is_rx: npt.NDArray[np.bool_]
+    code: npt.NDArray[np.int8]
+    lost_before: npt.NDArray[np.int64]
+    log_time_ns: npt.NDArray[np.int64]
+
+    def __len__(self) -> int:
+        return int(self.frame_id.shape[0])
+
+    def checks(self) -> tuple[FrameCheck | None, ...]:
+        """The outcomes as :class:`FrameCheck` (``None`` where not classified)."""
+        return tuple(None if c == SKIPPED else FRAME_CHECKS[c] for c in self.code.tolist())
 
 
 class CounterTracker:
@@ -203,47 +340,111 @@ class CounterTracker:
         return FrameCheck.OUT_OF_ORDER, 0
 
 
-# -- vectorised counter checks (many frames of one stream at once) -------------------------
-ROW_CHECKS: tuple[FrameCheck, ...] = (
-    FrameCheck.OK, FrameCheck.LOST_BEFORE, FrameCheck.REPEATED, FrameCheck.OUT_OF_ORDER,
-)
-_ROW_CODE = {check: code for code, check in enumerate(ROW_CHECKS)}
-
-
+# -- counters of many frames at once ---------------------------------------------------------
 def check_counter_rows(
     tracker: CounterTracker, counters: npt.ArrayLike
 ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
     """:meth:`CounterTracker.check` over many frames of one stream, in arrival order.
 
-    Returns ``(codes, lost)``: per frame the index of its outcome in :data:`ROW_CHECKS`
-    and the frames lost before it; ``tracker`` ends in the state the scalar checks
-    would leave it in. Runs of in-order frames (counter delta 1 from the last accepted
-    frame) are accepted in one numpy step; each frame that breaks such a run goes
-    through the scalar :meth:`CounterTracker.check`, so the outcomes are identical to
-    checking the frames one at a time.
+    Returns ``(codes, lost)``: per frame the index of its outcome in :data:`FRAME_CHECKS`
+    and the frames lost before it; ``tracker`` ends in the state the scalar checks would
+    leave it in. Linear in the number of frames (see :func:`check_counter_streams`).
     """
-    values = np.asarray(counters, dtype=np.int64) % COUNTER_MODULO
+    values = counter_values(counters)
+    if values.shape[0] == 0:
+        return np.zeros(0, dtype=np.int8), np.zeros(0, dtype=np.int64)
+    return check_counter_streams((tracker,), np.zeros(1, dtype=np.intp), values)
+
+
+def check_counter_streams(
+    trackers: Sequence[CounterTracker], heads: npt.NDArray[np.intp], counters: npt.ArrayLike
+) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
+    """:func:`check_counter_rows` of several streams whose frames are grouped: stream ``k``
+    (checked with ``trackers[k]``) is ``counters[heads[k]:heads[k + 1]]``, in arrival order.
+
+    A stream whose every step from the last accepted counter is 1..MAX_DELTA (the normal
+    case, losses included) is accepted in one numpy step for all streams together. Any
+    other stream takes :func:`_check_broken_stream`, which visits only the frames where
+    the frame-to-frame step changes kind; the work is linear in the frames either way.
+    """
+    values = counter_values(counters)
     n = int(values.shape[0])
-    codes = np.zeros(n, dtype=np.int8)
+    codes = np.full(n, _OK, dtype=np.int8)
     lost = np.zeros(n, dtype=np.int64)
+    if n == 0:
+        return codes, lost
+    head_list = [int(h) for h in heads]
+    tails = [*head_list[1:], n]
+    previous = np.empty_like(values)
+    previous[1:] = values[:-1]
+    for tracker, head in zip(trackers, head_list, strict=True):
+        # a new stream: its first frame is accepted as it is
+        previous[head] = values[head] - 1 if tracker.last is None else tracker.last
+    delta = (values - previous) % COUNTER_MODULO
+    in_step = (delta >= 1) & (delta <= MAX_DELTA)
+    broken = np.add.reduceat(~in_step, np.asarray(head_list, dtype=np.intp))
+    codes[delta > 1] = _LOST_BEFORE
+    lost[:] = delta - 1
+    for tracker, head, tail, bad in zip(trackers, head_list, tails, broken.tolist(),
+                                        strict=True):
+        if bad:  # a repeat, a step back or a resync: the exact sequential rules
+            part = values[head:tail]
+            codes[head:tail], lost[head:tail] = _check_broken_stream(tracker, part)
+        else:
+            tracker.last = int(values[tail - 1])
+            tracker.candidate = None
+    return codes, lost
+
+
+def _next_index(mask: npt.NDArray[np.bool_]) -> npt.NDArray[np.int64]:
+    """Per position ``k`` the first index ``>= k`` where ``mask`` is true (``len`` if none)."""
+    n = mask.shape[0]
+    index = np.where(mask, np.arange(n, dtype=np.int64), np.int64(n))
+    out: npt.NDArray[np.int64] = np.minimum.accumulate(index[::-1])[::-1]
+    return out
+
+
+def _check_broken_stream(tracker: CounterTracker, values: npt.NDArray[np.int64]
+                         ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
+    """The sequential rules of :meth:`CounterTracker.check` over one stream, in O(n).
+
+    The frames after an accepted frame keep being accepted while their frame-to-frame
+    step is 1..MAX_DELTA (the step is then the delta to the last accepted one); the frames
+    after a repeated or out-of-order frame with the same counter get the same outcome
+    (nothing of the state changes). Only the frames where such a run ends are checked one
+    by one, so a stuck counter costs one check, not one per frame.
+    """
+    n = int(values.shape[0])
+    step = np.zeros(n, dtype=np.int64)
+    step[1:] = (values[1:] - values[:-1]) % COUNTER_MODULO
+    accepted_run_end = _next_index((step < 1) | (step > MAX_DELTA))
+    same_run_end = _next_index(step != 0)
+    in_accepted_run = np.zeros(n, dtype=bool)
+    codes = np.empty(n, dtype=np.int8)
+    lost = np.zeros(n, dtype=np.int64)
+    single: list[tuple[int, int, int]] = []  # (index, code, lost) of the frames checked
     i = 0
     while i < n:
-        if tracker.last is None:  # first frame of the stream: accepted as it is
-            tracker.last = int(values[i])
-            i += 1
-            continue
-        run = values[i:]
-        previous = np.empty_like(run)
-        previous[0] = tracker.last
-        previous[1:] = run[:-1]
-        broken = np.flatnonzero((run - previous) % COUNTER_MODULO != 1)
-        end = i + (int(broken[0]) if broken.size else run.shape[0])
-        if end > i:  # frames i..end-1 follow each other: all OK
-            tracker.last = int(values[end - 1])
-            tracker.candidate = None
+        check, count = tracker.check(int(values[i]))
+        code = CHECK_CODE[check]
+        single.append((i, code, count))
+        end = i + 1
         if end < n:
-            check, count = tracker.check(int(values[end]))
-            codes[end] = _ROW_CODE[check]
-            lost[end] = count
-        i = end + 1
+            if check.usable:
+                end = int(accepted_run_end[end])
+                if end > i + 1:
+                    in_accepted_run[i + 1:end] = True
+                    tracker.last = int(values[end - 1])
+                    tracker.candidate = None
+            else:  # repeated or out of order: equal counters after it end the same way
+                end = int(same_run_end[end])
+                codes[i + 1:end] = code
+        i = end
+    codes[in_accepted_run] = np.where(step[in_accepted_run] > 1, _LOST_BEFORE, _OK)
+    lost[in_accepted_run] = step[in_accepted_run] - 1
+    if single:
+        index, single_codes, single_lost = (list(column) for column in zip(*single, strict=True))
+        codes[index] = single_codes
+        lost[index] = single_lost
     return codes, lost
+

@@ -30,7 +30,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from drivers.e2e import crc8_id_state, crc8_payload
+from drivers.e2e import COUNTER_MODULO, crc8_id_state, crc8_payload
 
 CRC_SIGNAL = "CRC"
 COUNTER_SIGNAL = "Counter"
@@ -61,7 +61,8 @@ class ScalarSignal:
 class ScalarMessageCodec:
     """Encode and decode one non-multiplexed message (see the module docstring)."""
 
-    __slots__ = ("_crc_state", "_known", "_payload", "_signals", "frame_id", "length", "name")
+    __slots__ = ("_counter_start", "_crc_state", "_known", "_payload", "_signals", "frame_id",
+                 "length", "name")
 
     def __init__(self, name: str, frame_id: int, length: int,
                  signals: tuple[ScalarSignal, ...]) -> None:
@@ -74,6 +75,7 @@ class ScalarMessageCodec:
                               for s in signals if s.name not in _E2E)
         self._known = frozenset(s.name for s in signals)
         self._crc_state = crc8_id_state(frame_id)
+        self._counter_start = next(s.start for s in signals if s.name == COUNTER_SIGNAL)
 
     @classmethod
     def build(cls, message: Any) -> ScalarMessageCodec | None:
@@ -102,7 +104,7 @@ class ScalarMessageCodec:
             if key not in known:
                 return None
         get = signals.get
-        word = (counter % 16) << 8
+        word = (counter % COUNTER_MODULO) << self._counter_start
         try:
             for (name, start, mask, kind, scale, offset, low, high, raw_low, raw_high,
                  choices) in self._payload:

@@ -1,9 +1,10 @@
 """Frames from the drive that scoring never uses, and counter jumps, placed in drive time.
 
 The recording reader classifies every raw frame by its E2E check (CRC, length, rolling
-counter; :mod:`bench.recording.frame_check`) and hands out values of usable frames
-only. This module takes those per-frame outcomes of the frames *received from the
-drive* and keeps, in drive time:
+counter; the rules of :mod:`drivers.e2e`) and hands out values of usable frames only; its
+``frame_checks`` (a :class:`drivers.e2e.ClassifiedFrames`) are the per-frame outcomes.
+This module takes those outcomes of the frames *received from the drive* and keeps, in
+drive time:
 
 * the *rejected* frames: bad CRC, wrong length, repeated, out of order. Their values
   never reach a measurement; a burst of them in a measured span (more than the spec's
@@ -22,14 +23,16 @@ is placed at the drive time of the last valid TelemetryForce sample received bef
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Protocol, runtime_checkable
 
+import can
 import numpy as np
 import numpy.typing as npt
 
-from drivers.e2e import FrameCheck
+from drivers.codec import Codec, classify_messages
+from drivers.e2e import CHECK_CODE, SKIPPED, ClassifiedFrames, FrameCheck, FrameStats
 
 IntArray = npt.NDArray[np.int64]
 
@@ -100,18 +103,27 @@ def detail_counts(counts: tuple[int, ...]) -> dict[str, float]:
 
 
 # -- from a recording --------------------------------------------------------------------
-@dataclass(frozen=True)
-class _RxChecks:
-    frame_id: IntArray
-    check: IntArray  # index into drivers.e2e.FrameCheck members, in definition order
-    lost: IntArray
-    log_time_ns: IntArray
+class FrameRecording(Protocol):
+    """What this module reads of a recording: its E2E counts, codec and raw frames."""
+
+    @property
+    def frame_stats(self) -> Mapping[str, FrameStats]: ...
+
+    @property
+    def codec(self) -> Codec: ...
+
+    def frames(self) -> Iterable[can.Message]: ...
 
 
-_CHECK_INDEX = {c: i for i, c in enumerate(FrameCheck)}
+@runtime_checkable
+class ClassifiedRecording(Protocol):
+    """A recording that also hands out its per-frame E2E outcomes (the reader does)."""
+
+    @property
+    def frame_checks(self) -> ClassifiedFrames: ...
 
 
-def frame_faults_of(recording: Any, force_log_ns: IntArray,
+def frame_faults_of(recording: FrameRecording, force_log_ns: IntArray,
                     force_drive_us: IntArray) -> FrameFaults:
     """The rejected and lost frames from the drive in ``recording`` (a reader Recording).
 
@@ -132,53 +144,32 @@ def frame_faults_of(recording: Any, force_log_ns: IntArray,
         pos = np.searchsorted(ref_log, log_ns, side="right") - 1
         return ref_drive[np.clip(pos, 0, None)].astype(np.int64)
 
-    codes = np.array([_CHECK_INDEX[c] for c in REJECTED_CHECKS], dtype=np.int64)
-    rejected = np.isin(rx.check, codes)
+    codes = np.array([CHECK_CODE[c] for c in REJECTED_CHECKS], dtype=np.int64)
+    check = rx.code.astype(np.int64)
+    rejected = np.isin(check, codes)
     r_time = place(rx.log_time_ns[rejected])
-    kind_of = np.full(len(_CHECK_INDEX), -1, dtype=np.int64)  # FrameCheck index -> kind
+    kind_of = np.full(len(CHECK_CODE), -1, dtype=np.int64)  # FrameCheck code -> kind
     kind_of[codes] = np.arange(codes.size)
-    r_kind = kind_of[rx.check[rejected]]
-    jumped = rx.lost > 0
+    r_kind = kind_of[check[rejected]]
+    jumped = rx.lost_before > 0
     l_time = place(rx.log_time_ns[jumped])
     ro, lo = np.argsort(r_time, kind="stable"), np.argsort(l_time, kind="stable")
-    return FrameFaults(r_time[ro], r_kind[ro], l_time[lo], rx.lost[jumped][lo],
-                       rx.frame_id[jumped][lo])
+    return FrameFaults(r_time[ro], r_kind[ro], l_time[lo], rx.lost_before[jumped][lo],
+                       rx.frame_id[jumped][lo].astype(np.int64))
 
 
-def _rx_checks(recording: Any) -> _RxChecks:
+def _rx_checks(recording: FrameRecording) -> ClassifiedFrames:
     """Per-frame E2E outcomes of the frames received from the drive.
 
-    The reader's own per-frame classification (the arrays its ``frame_stats`` and
-    ``signals`` come from) when it has one, read only; otherwise every frame of
-    ``recording.frames()`` is classified again with the same rules.
+    The reader's own per-frame classification (``frame_checks``) when it has one;
+    otherwise every frame of ``recording.frames()`` is classified again with the same
+    rules (:func:`drivers.codec.classify_messages`).
     """
-    checks = getattr(recording, "_checks", None)
-    raw = getattr(recording, "_raw", None)
-    if checks is not None and raw is not None:
-        codes = np.asarray(checks[0], dtype=np.int64)
-        lost = np.asarray(checks[1], dtype=np.int64)
-        # the reader's codes index bench.recording.frame_check.CHECKS = tuple(FrameCheck)
-        sel = np.asarray(raw.is_rx, dtype=bool) & (codes >= 0)
-        return _RxChecks(np.asarray(raw.ids, dtype=np.int64)[sel], codes[sel], lost[sel],
-                         np.asarray(raw.log_time_ns, dtype=np.int64)[sel])
-    return _classify_frames(recording)
-
-
-def _classify_frames(recording: Any) -> _RxChecks:
-    from bench.recording.frame_check import FrameClassifier
-
-    classifier = FrameClassifier(recording.codec)
-    rows: list[tuple[int, int, int, int]] = []
-    for msg in _rx_frames(recording):
-        check, lost = classifier.classify(True, int(msg.arbitration_id),
-                                          bool(msg.is_extended_id), bytes(msg.data))
-        rows.append((int(msg.arbitration_id), _CHECK_INDEX[check], lost,
-                     round(msg.timestamp * 1e9)))
-    cols = np.array(rows, dtype=np.int64).reshape(-1, 4)
-    return _RxChecks(cols[:, 0].copy(), cols[:, 1].copy(), cols[:, 2].copy(), cols[:, 3].copy())
-
-
-def _rx_frames(recording: Any) -> Iterator[Any]:
-    for msg in recording.frames():
-        if msg.is_rx and not msg.is_error_frame and not msg.is_remote_frame:
-            yield msg
+    if isinstance(recording, ClassifiedRecording):
+        checks = recording.frame_checks
+    else:
+        checks = classify_messages(recording.codec, recording.frames())
+    sel = np.asarray(checks.is_rx, dtype=bool) & (checks.code != SKIPPED)
+    return ClassifiedFrames(frame_id=checks.frame_id[sel], is_rx=checks.is_rx[sel],
+                            code=checks.code[sel], lost_before=checks.lost_before[sel],
+                            log_time_ns=checks.log_time_ns[sel])

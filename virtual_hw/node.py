@@ -38,8 +38,9 @@ import can
 import numpy as np
 import numpy.typing as npt
 
-from drivers.codec import Codec, ReceivedFrame, Receiver, SignalLayout
+from drivers.codec import Codec, ReceivedFrame, Receiver
 from drivers.drive_time import extend_u32
+from drivers.e2e import CRC_BYTE, counter_values, next_counter
 from drivers.protocol import PROTOCOL_VERSION, CommandKind, CommandResult
 from virtual_hw.errors import VirtualHwError
 from virtual_hw.inprocess_bus import BatchSendingBus
@@ -54,7 +55,7 @@ log = logging.getLogger(__name__)
 
 ClockMode = Literal["lockstep", "realtime"]
 CLOCK_MODES: tuple[ClockMode, ...] = ("lockstep", "realtime")
-COMMAND_STATUS_PERIOD_US = 50_000  # DBC: CommandStatus repeated every 50 ms
+COMMAND_STATUS_PERIOD_US = 50_000  # CommandStatus repeat without a DBC cycle time
 # A long grant is simulated and sent in chunks of this (the bench's default grant, 100 ms:
 # one chunk per grant; the per-chunk cost of encoding and sending is then paid once).
 MAX_ADVANCE_US = 100_000
@@ -62,8 +63,6 @@ DEFAULT_REALTIME_SLICE_US = 2_000
 TELEMETRY_MESSAGES = frozenset(
     {"TelemetryForce", "TelemetryPosition", "TelemetrySpeed", "TelemetryCurrent"}
 )
-U32 = 0xFFFFFFFF
-LOW20 = 0xFFFFF
 
 
 @dataclass(frozen=True)
@@ -78,13 +77,6 @@ class CommandStatusRecord:
 
 class NodeError(VirtualHwError, RuntimeError):
     """The node's thread failed."""
-
-
-def _carried_range(sig: SignalLayout) -> tuple[float, float]:
-    """The physical range a scaled signal's bits carry: its raw limits times scale plus offset."""
-    lo = -(1 << (sig.length - 1)) if sig.signed else 0
-    hi = ((1 << (sig.length - 1)) - 1) if sig.signed else (1 << sig.length) - 1
-    return lo * sig.scale + sig.offset, hi * sig.scale + sig.offset
 
 
 def _drive_time(time_s: float | None) -> int | None:
@@ -122,14 +114,17 @@ class VirtualActuatorNode:
         self._telemetry_index = 0  # telemetry frames produced so far (for corrupt_every_n)
         self._status = CommandStatusRecord()
         self._last_sequence = 0
-        self._next_status_repeat = COMMAND_STATUS_PERIOD_US
+        # the DBC's CommandStatus cycle time: the acknowledgement is repeated that often
+        self._status_period_us = (self.codec.cycle_time_us("CommandStatus")
+                                  or COMMAND_STATUS_PERIOD_US)
+        self._next_status_repeat = self._status_period_us
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._dropout = self._dropout_window(link_defects)
         self._silent_from = _drive_time(link_defects.stop_answering_at_s)
         self._frame_ids = {name: self.codec.frame_id(name) for name in self.codec.message_names}
-        self._limits = {(name, sig.name): _carried_range(sig) for name in TELEMETRY_MESSAGES
+        self._limits = {(name, sig.name): sig.carried_range for name in TELEMETRY_MESSAGES
                         for sig in self.codec.layout(name) if not sig.integral}
 
     # -- lifecycle ---------------------------------------------------------
@@ -239,8 +234,10 @@ class VirtualActuatorNode:
         pages: list[Mapping[str, float]] = [
             {"Page": 0, "FirmwareMajor": major, "FirmwareMinor": minor, "FirmwarePatch": patch,
              "ProtocolMajor": PROTOCOL_VERSION[0], "ProtocolMinor": PROTOCOL_VERSION[1]},
-            {"Page": 1, "SerialNumber": ident.serial_number & U32},
-            {"Page": 2, "BuildHash": ident.build_hash & U32, "StrategyId": int(ident.strategy)},
+            {"Page": 1, "SerialNumber": self._wrap("Identity", "SerialNumber",
+                                                   ident.serial_number)},
+            {"Page": 2, "BuildHash": self._wrap("Identity", "BuildHash", ident.build_hash),
+             "StrategyId": int(ident.strategy)},
         ]
         for page in pages:
             self._send_scalar("Identity", page)
@@ -263,14 +260,17 @@ class VirtualActuatorNode:
     def _status_signals(self) -> dict[str, float]:
         st = self._status
         return {"Sequence": st.sequence, "Kind": int(st.kind), "Result": int(st.result),
-                "AppliedTime": st.applied_time_us & U32}
+                "AppliedTime": self._wrap("CommandStatus", "AppliedTime", st.applied_time_us)}
 
     def _send_status_now(self) -> None:
         model = self.model
+        wrap = self._wrap
         self._send_scalar("DriveStatus", {
-            "State": int(model.state), "Strategy": int(model.strategy) & 1,
-            "FaultBits": model.fault_bits & 0xFF, "LastSequence": self._last_sequence,
-            "DriveTime": model.time_us & U32,
+            "State": int(model.state),
+            "Strategy": wrap("DriveStatus", "Strategy", int(model.strategy)),
+            "FaultBits": wrap("DriveStatus", "FaultBits", model.fault_bits),
+            "LastSequence": self._last_sequence,
+            "DriveTime": wrap("DriveStatus", "DriveTime", model.time_us),
         })
 
     # -- advancing and sending telemetry -----------------------------------
@@ -293,25 +293,26 @@ class VirtualActuatorNode:
         first = self._next_status_repeat
         if first > until:
             return np.zeros(0, dtype=np.int64)
-        times = np.arange(first, until + 1, COMMAND_STATUS_PERIOD_US, dtype=np.int64)
-        self._next_status_repeat = int(times[-1]) + COMMAND_STATUS_PERIOD_US
+        times = np.arange(first, until + 1, self._status_period_us, dtype=np.int64)
+        self._next_status_repeat = int(times[-1]) + self._status_period_us
         return times
 
     def _telemetry_parts(
         self, block: TelemetryBlock
     ) -> list[tuple[str, npt.NDArray[np.int64], npt.NDArray[np.uint8]]]:
         fast, slow, status = block.fast_time_us, block.slow_time_us, block.status_time_us
-        clip = self._clip
+        clip, wrap = self._clip, self.codec.wrap_field
         parts: list[tuple[str, npt.NDArray[np.int64], dict[str, Any]]] = []
         if fast.size:
             parts.append(("TelemetryForce", fast, {
-                "DriveTime": fast & U32, "Force": clip("TelemetryForce", "Force", block.force_n)}))
+                "DriveTime": wrap("TelemetryForce", "DriveTime", fast),
+                "Force": clip("TelemetryForce", "Force", block.force_n)}))
             parts.append(("TelemetryPosition", fast, {
-                "DriveTimeLow": fast & LOW20,
-                "Position1": self._wrap_angle(block.position1_deg),
-                "Position2": self._wrap_angle(block.position2_deg)}))
+                "DriveTimeLow": wrap("TelemetryPosition", "DriveTimeLow", fast),
+                "Position1": self._wrap_angle("Position1", block.position1_deg),
+                "Position2": self._wrap_angle("Position2", block.position2_deg)}))
         if slow.size:
-            low = slow & LOW20
+            low = wrap("TelemetrySpeed", "DriveTimeLow", slow)
             parts.append(("TelemetrySpeed", slow, {
                 "DriveTimeLow": low, "Speed1": clip("TelemetrySpeed", "Speed1", block.speed1_rpm),
                 "Speed2": clip("TelemetrySpeed", "Speed2", block.speed2_rpm)}))
@@ -321,9 +322,11 @@ class VirtualActuatorNode:
                 "Current2": clip("TelemetryCurrent", "Current2", block.current2_a)}))
         if status.size:
             parts.append(("DriveStatus", status, {
-                "State": block.state, "Strategy": int(self.model.strategy) & 1,
-                "FaultBits": block.fault_bits & 0xFF, "LastSequence": self._last_sequence,
-                "DriveTime": status & U32}))
+                "State": block.state,
+                "Strategy": wrap("DriveStatus", "Strategy", int(self.model.strategy)),
+                "FaultBits": wrap("DriveStatus", "FaultBits", block.fault_bits),
+                "LastSequence": self._last_sequence,
+                "DriveTime": wrap("DriveStatus", "DriveTime", status)}))
         return [(name, times, self.codec.encode_rows(name, cols,
                                                      self._take_counters(name, times.size)))
                 for name, times, cols in parts]
@@ -386,7 +389,7 @@ class VirtualActuatorNode:
                     continue
                 if every > 0 and self._telemetry_index % every == 0:
                     data = bytearray(data)
-                    data[0] ^= 0xFF
+                    data[CRC_BYTE] ^= 0xFF
                     self.frames_corrupted += 1
             if silent is not None and t >= silent:
                 continue
@@ -434,7 +437,7 @@ class VirtualActuatorNode:
     # -- helpers -----------------------------------------------------------
     def _send_scalar(self, name: str, signals: Mapping[str, float]) -> None:
         counter = self._counters.get(name, 0)
-        self._counters[name] = (counter + 1) % 16
+        self._counters[name] = next_counter(counter)
         data = self.codec.encode(name, signals, counter)
         self._send(name, data, self.model.time_us)
 
@@ -456,8 +459,8 @@ class VirtualActuatorNode:
 
     def _take_counters(self, name: str, n: int) -> npt.NDArray[np.int64]:
         first = self._counters.get(name, 0)
-        self._counters[name] = (first + n) % 16
-        return (first + np.arange(n, dtype=np.int64)) % 16
+        self._counters[name] = int(counter_values(first + n))
+        return counter_values(first + np.arange(n, dtype=np.int64))
 
     def _clip(self, name: str, signal: str, values: npt.ArrayLike) -> npt.NDArray[np.float64]:
         """Clip physical values to what the signal can carry (the drive saturates)."""
@@ -465,11 +468,14 @@ class VirtualActuatorNode:
         clipped: npt.NDArray[np.float64] = np.clip(np.asarray(values, dtype=float), lo, hi)
         return clipped
 
-    def _wrap_angle(self, degrees: npt.NDArray[np.float64]) -> npt.NDArray[np.float64]:
-        """Wrap to the encoder's 16-bit field after rounding (359.999 deg reads as 0)."""
-        lsb = 360.0 / 65536.0
-        result: npt.NDArray[np.float64] = (np.rint(np.asarray(degrees) / lsb) % 65536) * lsb
-        return result
+    def _wrap(self, name: str, signal: str, value: int) -> int:
+        """An integer reduced to what the field of ``signal`` carries (its low bits)."""
+        return self.codec.wrap_field(name, signal, int(value))
+
+    def _wrap_angle(self, signal: str, degrees: npt.NDArray[np.float64]
+                    ) -> npt.NDArray[np.float64]:
+        """Wrap to the encoder's field after rounding (359.999 deg reads as 0)."""
+        return self.codec.wrap_scaled("TelemetryPosition", signal, degrees)
 
     @staticmethod
     def _dropout_window(defects: LinkDefects) -> tuple[int, float] | None:

@@ -1,11 +1,13 @@
 """E2E classification of recorded frames, per direction (rx = from the drive).
 
 The same rules as :class:`drivers.codec.Receiver` (ID, length, CRC, then the
-rolling counter per stream, via :class:`drivers.e2e.CounterTracker`), in three
-forms: one frame at a time, a batch in arrival order with numpy keeping the
-counter state between batches (the recorder's sink), and a whole recording at
-once (the reader). Error frames and remote frames carry no E2E-protected data and are
-left out of the counts. Counter streams are kept per (direction, ID).
+rolling counter per stream), all of them from drivers/ (:meth:`drivers.codec.Codec.check`,
+:mod:`drivers.e2e`: CRC, counter and the counter classification, scalar and batch); this
+module only keeps the streams per direction and the counts. Two forms: one frame at a
+time, and a batch in arrival order with numpy keeping the counter state between batches
+(the recorder's sink; the reader classifies a whole recording as one batch). Error frames
+and remote frames carry no E2E-protected data and are left out of the counts. Counter
+streams are kept per (direction, ID).
 """
 
 from __future__ import annotations
@@ -18,37 +20,25 @@ import numpy.typing as npt
 
 from drivers.codec import Codec
 from drivers.e2e import (
-    COUNTER_MODULO,
-    CRC8_XOR_OUT,
-    MAX_DELTA,
-    ROW_CHECKS,
+    CHECK_CODE,
+    FRAME_CHECKS,
+    LOST_STAT,
+    SKIPPED,
+    USABLE_CODES,
     CounterTracker,
     FrameCheck,
     FrameStats,
-    check_counter_rows,
+    check_counter_streams,
+    counter_of,
+    counters_of,
     crc8,
-    crc8_rows,
+    crc8_id_states,
+    crc8_mixed_rows,
 )
 
 DIRECTIONS = ("rx", "tx")
-CHECKS: tuple[FrameCheck, ...] = tuple(FrameCheck)
-CHECK_CODE: dict[FrameCheck, int] = {c: i for i, c in enumerate(CHECKS)}
-_STAT_KEY = {
-    FrameCheck.OK: "ok", FrameCheck.LOST_BEFORE: "ok", FrameCheck.REPEATED: "repeated",
-    FrameCheck.OUT_OF_ORDER: "out_of_order", FrameCheck.BAD_CRC: "bad_crc",
-    FrameCheck.WRONG_LENGTH: "wrong_length", FrameCheck.UNKNOWN_ID: "unknown_id",
-}
+CHECKS = FRAME_CHECKS  # the codes of every classification index this
 _EXT_KEY = 1 << 32  # offsets extended IDs in the per-ID keys
-USABLE_CODES = (CHECK_CODE[FrameCheck.OK], CHECK_CODE[FrameCheck.LOST_BEFORE])
-SKIPPED = -1  # code of frames that are not classified (error and remote frames)
-_ROW_TO_CHECK = np.array([CHECK_CODE[c] for c in ROW_CHECKS], dtype=np.int8)
-_OK_CODE = CHECK_CODE[FrameCheck.OK]
-_LOST_CODE = CHECK_CODE[FrameCheck.LOST_BEFORE]
-# the CRC-8 lookup table, read off drivers.e2e.crc8 itself: with s0 the state after the
-# data ID of frame 0, crc8(0, [b]) = T[s0 ^ b] ^ XOR_OUT
-_S0 = crc8(0, b"") ^ CRC8_XOR_OUT
-_CRC_TABLE = np.array([crc8(0, bytes([x ^ _S0])) ^ CRC8_XOR_OUT for x in range(256)],
-                      dtype=np.uint8)
 
 
 def id_label(frame_id: int, is_extended: bool) -> str:
@@ -58,17 +48,6 @@ def id_label(frame_id: int, is_extended: bool) -> str:
 
 def new_stats() -> dict[str, FrameStats]:
     return {d: FrameStats() for d in DIRECTIONS}
-
-
-def count(stats: FrameStats, name: str, check: FrameCheck, lost: int, times: int = 1) -> None:
-    """Add ``times`` frames with outcome ``check`` (and ``lost`` lost frames) to ``stats``."""
-    key = _STAT_KEY[check]
-    per = stats.per_message.setdefault(name, {})
-    setattr(stats, key, getattr(stats, key) + times)
-    per[key] = per.get(key, 0) + times
-    if lost:
-        stats.lost += lost
-        per["lost"] = per.get("lost", 0) + lost
 
 
 def stats_metadata(stats: dict[str, FrameStats]) -> dict[str, str]:
@@ -103,28 +82,24 @@ class FrameClassifier:
         self._lost_tally = np.zeros(len(self._sorted_names) * 2, dtype=np.int64)
         self._pending = False
         self._lengths = np.array([self._length[i] for i in known] or [-1], dtype=np.int64)
-        self._crc_init = np.array([crc8(i, b"") ^ CRC8_XOR_OUT for i in known] or [0],
-                                  dtype=np.uint8)
+        self._crc_init = crc8_id_states(known or [0])
+        self._codec = codec
 
     def classify(self, is_rx: bool, frame_id: int, is_extended: bool,
                  data: bytes) -> tuple[FrameCheck, int]:
-        length = None if is_extended else self._length.get(frame_id)
         stats = self.stats["rx" if is_rx else "tx"]
-        if length is None:
-            count(stats, id_label(frame_id, is_extended), FrameCheck.UNKNOWN_ID, 0)
-            return FrameCheck.UNKNOWN_ID, 0
-        name = self._name[frame_id]
-        if len(data) != length:
-            check, lost = FrameCheck.WRONG_LENGTH, 0
-        elif data[0] != crc8(frame_id, data[1:]):
-            check, lost = FrameCheck.BAD_CRC, 0
-        else:
+        check = FrameCheck.UNKNOWN_ID if is_extended else self._codec.check(frame_id, data)
+        if check is FrameCheck.UNKNOWN_ID:
+            stats.add(id_label(frame_id, is_extended), check)
+            return check, 0
+        lost = 0
+        if check is FrameCheck.OK:
             key = (is_rx, frame_id)
             tracker = self._trackers.get(key)
             if tracker is None:
                 tracker = self._trackers[key] = CounterTracker()
-            check, lost = tracker.check(data[1] & 0x0F)
-        count(stats, name, check, lost)
+            check, lost = tracker.check(counter_of(data))
+        stats.add(self._name[frame_id], check, 1, lost)
         return check, lost
 
     def classify_frames(self, frame_id: npt.NDArray[Any], extended: npt.NDArray[np.bool_],
@@ -191,12 +166,12 @@ class FrameClassifier:
             for key in tally.nonzero()[0].tolist():
                 message, rest = divmod(key, width)
                 direction, code = divmod(rest, len(CHECKS))
-                count(self._stats["rx" if direction else "tx"], self._sorted_names[message],
-                      CHECKS[code], 0, int(tally[key]))
+                self._stats["rx" if direction else "tx"].add(
+                    self._sorted_names[message], CHECKS[code], int(tally[key]))
             for key in lost.nonzero()[0].tolist():
                 message, direction = divmod(key, 2)
-                count_lost(self._stats["rx" if direction else "tx"],
-                           self._sorted_names[message], int(lost[key]))
+                self._stats["rx" if direction else "tx"].add_count(
+                    self._sorted_names[message], LOST_STAT, int(lost[key]))
         return self._stats
 
     def _crc_ok(self, idx: npt.NDArray[np.intp], pos: npt.NDArray[np.intp],
@@ -205,11 +180,8 @@ class FrameClassifier:
                 long_payloads: Mapping[int, bytes]) -> npt.NDArray[np.bool_]:
         """CRC check of frames ``idx`` (known IDs, right length): bytes 1..length-1 from
         the state after each frame's data ID (one table lookup per column)."""
-        crc = self._crc_init[pos]
         rows = payload[idx]
-        for col in range(1, rows.shape[1]):
-            crc = np.where(col < length, _CRC_TABLE[crc ^ rows[:, col]], crc)
-        good = (crc ^ np.uint8(CRC8_XOR_OUT)) == crc_byte
+        good = crc8_mixed_rows(self._crc_init[pos], rows, length) == crc_byte
         if long_payloads:  # CAN FD lengths: the scalar CRC from the kept payload
             for k in (length > rows.shape[1]).nonzero()[0].tolist():
                 data = long_payloads[int(idx[k])]
@@ -221,9 +193,8 @@ class FrameClassifier:
                         codes: npt.NDArray[np.int8], lost: npt.NDArray[np.int64]) -> None:
         """Counter outcomes of the CRC-good frames ``good``, per (direction, ID) stream.
 
-        A stream whose every counter step (from the tracker's last accepted counter)
-        is 1..MAX_DELTA is accepted in one numpy step; any other stream goes through
-        :func:`drivers.e2e.check_counter_rows`, which is exact.
+        The streams are grouped with one stable sort and classified together by
+        :func:`drivers.e2e.check_counter_streams`.
         """
         if good.size == 0:
             return
@@ -231,36 +202,16 @@ class FrameClassifier:
         order = np.argsort(keys, kind="stable")
         members = good[order]
         sorted_keys = keys[order]
-        counters = (first_bytes[members, 1] & 0x0F).astype(np.int64)
         heads = np.concatenate([[True], sorted_keys[1:] != sorted_keys[:-1]]).nonzero()[0]
-        tails = np.append(heads[1:], members.shape[0])
-        previous = np.empty_like(counters)
-        previous[1:] = counters[:-1]
         trackers: list[CounterTracker] = []
-        for head, key in zip(heads.tolist(), sorted_keys[heads].tolist(), strict=True):
+        for key in sorted_keys[heads].tolist():
             tracker_key = (key >= _EXT_KEY, key % _EXT_KEY)
             tracker = self._trackers.get(tracker_key)
             if tracker is None:
                 tracker = self._trackers[tracker_key] = CounterTracker()
             trackers.append(tracker)
-            if tracker.last is None:  # a new stream: its first frame is accepted
-                previous[head] = counters[head] - 1
-            else:
-                previous[head] = tracker.last
-        delta = (counters - previous) % COUNTER_MODULO
-        in_step = (delta >= 1) & (delta <= MAX_DELTA)
-        broken = np.add.reduceat(~in_step, heads)
-        row_codes = np.where(delta > 1, _LOST_CODE, _OK_CODE).astype(np.int8)
-        row_lost = delta - 1
-        for tracker, head, tail, bad in zip(trackers, heads.tolist(), tails.tolist(),
-                                            broken.tolist(), strict=True):
-            if bad:  # a repeat, a step back or a resync: the exact sequential rules
-                part_codes, part_lost = check_counter_rows(tracker, counters[head:tail])
-                row_codes[head:tail] = _ROW_TO_CHECK[part_codes]
-                row_lost[head:tail] = part_lost
-            else:
-                tracker.last = int(counters[tail - 1])
-                tracker.candidate = None
+        row_codes, row_lost = check_counter_streams(trackers, heads,
+                                                    counters_of(first_bytes[members, 1]))
         codes[members] = row_codes
         lost[members] = row_lost
 
@@ -281,108 +232,40 @@ class FrameClassifier:
                 label = name if name is not None else id_label(fid, extended)
                 tally = np.bincount(codes[sel], minlength=len(CHECKS))
                 for code, times in enumerate(tally.tolist()):
-                    if times:
-                        count(target, label, CHECKS[code], 0, times)
-                total_lost = int(lost[sel].sum())
-                if total_lost:
-                    count_lost(target, label, total_lost)
+                    target.add(label, CHECKS[code], times)
+                target.add_count(label, LOST_STAT, int(lost[sel].sum()))
 
 
-def classify_counters(counters: npt.NDArray[Any]) -> tuple[npt.NDArray[np.int8],
-                                                             npt.NDArray[np.int64]]:
-    """Counter outcome codes and lost counts of one stream of CRC-good frames, in order.
+def first_two_bytes(payload: npt.NDArray[np.uint8],
+                    long_payloads: Mapping[int, bytes]) -> npt.NDArray[np.uint8]:
+    """Bytes 0 and 1 (CRC and counter) of every frame: ``payload`` ``(n, 8)`` zero padded,
+    frames longer than 8 bytes in ``long_payloads`` (by index)."""
+    first = payload[:, :2]
+    if long_payloads:
+        first = first.copy()
+        for i, data in long_payloads.items():
+            first[i] = np.frombuffer(data[:2], dtype=np.uint8)
+    return first
 
-    Exact: when every step is 1..MAX_DELTA (the normal case) each frame is
-    accepted, so the vectorised answer equals the sequential one; otherwise
-    the stream is run through :class:`CounterTracker` frame by frame.
+
+def classify_recorded(codec: Codec, frame_id: npt.NDArray[np.int64],
+                      extended: npt.NDArray[np.bool_], rx: npt.NDArray[np.bool_],
+                      skip: npt.NDArray[np.bool_], length: npt.NDArray[np.int64],
+                      payload: npt.NDArray[np.uint8], long_payloads: Mapping[int, bytes]
+                      ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64],
+                                 dict[str, FrameStats]]:
+    """Classify all frames of a recording at once (the reader): the recorder's
+    :meth:`FrameClassifier.classify_frames` over the whole file, so both count alike.
+
+    Returns per-frame outcome codes (index into :data:`CHECKS`, :data:`SKIPPED` for
+    error and remote frames), lost-before counts, and the stats per direction.
     """
-    n = counters.shape[0]
-    codes = np.full(n, CHECK_CODE[FrameCheck.OK], dtype=np.int8)
-    lost = np.zeros(n, dtype=np.int64)
-    if n < 2:
-        return codes, lost
-    c = counters.astype(np.int64)
-    delta = (c[1:] - c[:-1]) % 16
-    if bool(np.all((delta >= 1) & (delta <= 7))):
-        codes[1:][delta > 1] = CHECK_CODE[FrameCheck.LOST_BEFORE]
-        lost[1:] = delta - 1
-        return codes, lost
-    tracker = CounterTracker()
-    for i, value in enumerate(c.tolist()):
-        check, n_lost = tracker.check(value)
-        codes[i] = CHECK_CODE[check]
-        lost[i] = n_lost
-    return codes, lost
+    classifier = FrameClassifier(codec)
+    codes, lost = classifier.classify_frames(
+        frame_id, extended, rx, skip, length, first_two_bytes(payload, long_payloads),
+        payload, long_payloads)
+    return codes, lost, classifier.stats
 
 
-def classify_rows(
-    codec: Codec,
-    ids: npt.NDArray[np.int64],
-    flags_ext: npt.NDArray[np.bool_],
-    is_rx: npt.NDArray[np.bool_],
-    lengths: npt.NDArray[np.int64],
-    rows: npt.NDArray[np.uint8],
-    skip: npt.NDArray[np.bool_],
-) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64], dict[str, FrameStats]]:
-    """Classify all frames of a recording at once (reader side).
-
-    Returns per-frame outcome codes (index into :data:`CHECKS`, -1 for skipped
-    frames), lost-before counts, and the stats per direction.
-    """
-    n = ids.shape[0]
-    codes = np.full(n, CHECK_CODE[FrameCheck.UNKNOWN_ID], dtype=np.int8)
-    codes[skip] = -1
-    lost = np.zeros(n, dtype=np.int64)
-    for name in codec.message_names:
-        msg = codec.message(name)
-        fid, length = int(msg.frame_id), int(msg.length)
-        sel = (ids == fid) & ~flags_ext & ~skip
-        if not sel.any():
-            continue
-        codes[sel & (lengths != length)] = CHECK_CODE[FrameCheck.WRONG_LENGTH]
-        idx = (sel & (lengths == length)).nonzero()[0]
-        if idx.size == 0:
-            continue
-        sub = rows[idx, :length]
-        good = sub[:, 0] == crc8_rows(fid, sub)
-        codes[idx[~good]] = CHECK_CODE[FrameCheck.BAD_CRC]
-        good_idx = idx[good]
-        for rx_flag in (True, False):
-            stream = good_idx[is_rx[good_idx] == rx_flag]
-            if stream.size:
-                s_codes, s_lost = classify_counters(rows[stream, 1] & 0x0F)
-                codes[stream] = s_codes
-                lost[stream] = s_lost
-    stats = new_stats()
-    known = np.zeros(n, dtype=bool)
-    for direction, rx_flag in (("rx", True), ("tx", False)):
-        d_sel = (is_rx == rx_flag) & (codes >= 0)
-        if not d_sel.any():
-            continue
-        target = stats[direction]
-        for name in codec.message_names:
-            sel = d_sel & (ids == int(codec.message(name).frame_id)) & ~flags_ext
-            if not sel.any():
-                continue
-            known |= sel
-            tally = np.bincount(codes[sel], minlength=len(CHECKS))
-            for code, times in enumerate(tally.tolist()):
-                if times:
-                    count(target, name, CHECKS[code], 0, times)
-            total_lost = int(lost[sel].sum())
-            if total_lost:
-                count_lost(target, name, total_lost)
-        rest = d_sel & ~known
-        if rest.any():
-            keys = ids[rest] + flags_ext[rest].astype(np.int64) * _EXT_KEY
-            uniq, counts = np.unique(keys, return_counts=True)
-            for key, times in zip(uniq.tolist(), counts.tolist(), strict=True):
-                label = id_label(key % _EXT_KEY, key >= _EXT_KEY)
-                count(target, label, FrameCheck.UNKNOWN_ID, 0, times)
-    return codes, lost, stats
-
-
-def count_lost(stats: FrameStats, name: str, lost: int) -> None:
-    stats.lost += lost
-    per = stats.per_message.setdefault(name, {})
-    per["lost"] = per.get("lost", 0) + lost
+__all__ = ["CHECKS", "CHECK_CODE", "DIRECTIONS", "SKIPPED", "USABLE_CODES", "FrameClassifier",
+           "classify_recorded", "first_two_bytes", "id_label", "new_stats", "stats_metadata"]

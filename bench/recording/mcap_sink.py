@@ -41,7 +41,12 @@ from bench.errors import RecordingError
 from bench.recording import schemas
 from bench.recording.frame_batch import ROW_BYTES, FrameBatch
 from bench.recording.frame_batch_decoder import BatchDecoder
-from bench.recording.frame_check import USABLE_CODES, FrameClassifier, stats_metadata
+from bench.recording.frame_check import (
+    USABLE_CODES,
+    FrameClassifier,
+    first_two_bytes,
+    stats_metadata,
+)
 from bench.recording.frame_decoder import build_decoders
 from bench.recording.mcap_fast import (
     HEADER_SIZE,
@@ -250,11 +255,7 @@ class RecordingSink:
         """Classify and decode one batch: what its raw and decoded records need."""
         flags = batch.flags.astype(np.uint8)
         payload = np.ascontiguousarray(batch.payload, dtype=np.uint8)
-        first_bytes = payload[:, :2]
-        if batch.long_payloads:
-            first_bytes = first_bytes.copy()
-            for i, data in batch.long_payloads.items():
-                first_bytes[i] = np.frombuffer(data[:2], dtype=np.uint8)
+        first_bytes = first_two_bytes(payload, batch.long_payloads)
         codes, lost = self._classifier.classify_frames(
             batch.frame_id, (flags & schemas.FLAG_EXTENDED) != 0, (flags & schemas.FLAG_RX) != 0,
             (flags & _NOT_DATA) != 0, batch.length, first_bytes, payload, batch.long_payloads)

@@ -24,13 +24,12 @@ import numpy.typing as npt
 from bench.errors import RecordingError
 from bench.recording import schemas
 from bench.recording.events import Event
-from bench.recording.frame_check import CHECK_CODE, USABLE_CODES, classify_rows
-from bench.recording.frame_decoder import TIME_FULL, TIME_LOW, TIME_NONE, build_decoders
+from bench.recording.frame_check import CHECK_CODE, USABLE_CODES, classify_recorded
 from bench.recording.raw_frames import RawFrames, extract_raw_frames
 from bench.recording.scan import ScanResult, describe_truncation, scan
-from drivers.codec import E2E_SIGNALS, Codec, load_database_string
+from drivers.codec import DRIVE_TIME_SIGNAL, E2E_SIGNALS, Codec, load_database_string
 from drivers.drive_time import place_low_bits, unwrap
-from drivers.e2e import FrameCheck, FrameStats
+from drivers.e2e import ClassifiedFrames, FrameCheck, FrameStats
 from drivers.errors import ProtocolError
 
 NO_DRIVE_TIME = -1  # drive_time_us of samples before/without any full drive time
@@ -96,7 +95,6 @@ class Recording:
             self.metadata[name] = dict(record.metadata)
         self.attachments: dict[str, bytes] = {a.name: bytes(a.data) for a in result.attachments}
         self.codec = self._load_codec()
-        self._decoders = build_decoders(self.codec)
         self._topics = {cid: ch.topic for cid, ch in result.channels.items()}
         self._check_channels()
 
@@ -176,8 +174,17 @@ class Recording:
                                dict[str, FrameStats]]:
         raw = self._raw
         skip = raw.is_error | raw.is_remote
-        return classify_rows(self.codec, raw.ids, raw.is_extended, raw.is_rx, raw.lengths,
-                             raw.rows, skip)
+        return classify_recorded(self.codec, raw.ids, raw.is_extended, raw.is_rx, skip,
+                                 raw.lengths, raw.rows, raw.long_data)
+
+    @cached_property
+    def frame_checks(self) -> ClassifiedFrames:
+        """The E2E outcome of every raw frame (both directions, recording order): what
+        :attr:`frame_stats` counts and :meth:`signals` keeps only the usable ones of."""
+        raw = self._raw
+        codes, lost, _ = self._checks
+        return ClassifiedFrames(frame_id=raw.ids, is_rx=raw.is_rx, code=codes,
+                                lost_before=lost, log_time_ns=raw.log_time_ns)
 
     @cached_property
     def _usable(self) -> npt.NDArray[np.bool_]:
@@ -217,12 +224,13 @@ class Recording:
         usable = self._usable
         idx_parts: list[npt.NDArray[np.int64]] = []
         val_parts: list[npt.NDArray[np.int64]] = []
-        for dec in self._decoders.values():
-            if dec.time_kind != TIME_FULL:
+        for name in self.codec.message_names:
+            time_field = self.codec.drive_time_layout(name)
+            if time_field is None or time_field.name != DRIVE_TIME_SIGNAL:
                 continue
-            idx = np.flatnonzero(usable & (raw.ids == dec.frame_id))
+            idx = np.flatnonzero(usable & (raw.ids == self.codec.frame_id(name)))
             idx_parts.append(idx)
-            val_parts.append(_field(raw.rows[idx], dec.time_start, dec.time_mask))
+            val_parts.append(self.codec.signal_rows(name, time_field.name, raw.rows[idx]))
         if not idx_parts:
             return np.zeros(0, np.int64), np.zeros(0, np.int64)
         idx_all = np.concatenate(idx_parts)
@@ -239,41 +247,43 @@ class Recording:
             message = self.codec.message(message_name)
         except ProtocolError as exc:
             raise RecordingError(str(exc)) from None
-        dec = self._decoders[int(message.frame_id)]
         raw = self._raw
-        idx = np.flatnonzero(self._usable & (raw.ids == dec.frame_id))
-        rows = raw.rows[idx, : dec.length]
+        idx = np.flatnonzero(self._usable & (raw.ids == int(message.frame_id)))
+        rows = raw.rows[idx, : int(message.length)]
         columns, _ = self.codec.decode_rows(message_name, rows)
-        drive = self._drive_times(dec.time_kind, idx, rows, dec.time_start, dec.time_mask,
-                                  dec.time_bits)
+        drive = self._drive_times(message_name, idx, rows)
         keep = np.ones(idx.shape[0], dtype=bool)
         if start_us is not None:
             keep &= drive >= start_us
         if end_us is not None:
             keep &= drive <= end_us
         values: dict[str, npt.NDArray[Any]] = {}
-        mux_values = columns[dec.mux_field] if dec.mux_field is not None else None
-        for f in dec.fields:
-            col = columns[f.name]
-            if f.mux_ids is not None and mux_values is not None:
-                col = np.where(np.isin(mux_values, list(f.mux_ids)), col, np.nan)
-            values[f.name] = col[keep]
+        mux_field, pages = self.codec.multiplexing(message_name)
+        mux_values = columns[mux_field] if mux_field is not None else None
+        for signal in self.codec.payload_signals(message_name):
+            col = columns[signal]
+            page = pages.get(signal)
+            if page is not None and mux_values is not None:
+                col = np.where(np.isin(mux_values, list(page)), col, np.nan)
+            values[signal] = col[keep]
         return SignalArrays(message=message_name, drive_time_us=drive[keep],
                             log_time_ns=raw.log_time_ns[idx][keep], values=values)
 
-    def _drive_times(self, kind: int, idx: npt.NDArray[np.int64], rows: npt.NDArray[np.uint8],
-                     start: int, mask: int, bits: int) -> npt.NDArray[np.int64]:
+    def _drive_times(self, name: str, idx: npt.NDArray[np.int64],
+                     rows: npt.NDArray[np.uint8]) -> npt.NDArray[np.int64]:
         ref_idx, ref_full = self._reference
+        time_field = self.codec.drive_time_layout(name)
+        own = None if time_field is None else self.codec.signal_rows(name, time_field.name,
+                                                                      rows)
         if ref_idx.size == 0:
-            if kind == TIME_NONE:
+            if own is None or time_field is None:
                 return np.full(idx.shape[0], NO_DRIVE_TIME, dtype=np.int64)
-            own = _field(rows, start, mask)
-            return unwrap(own, bits)
+            return unwrap(own, time_field.length)
         pos = np.searchsorted(ref_idx, idx, side="right") - 1
         ref = ref_full[np.maximum(pos, 0)]
-        if kind == TIME_NONE:
+        if own is None or time_field is None:
             return ref
-        return place_low_bits(_field(rows, start, mask), ref, bits if kind == TIME_LOW else 32)
+        return place_low_bits(own, ref, time_field.length)
 
     # -- internals ---------------------------------------------------------------
     def _load_codec(self) -> Codec:
@@ -314,14 +324,6 @@ class Recording:
         """Emit :attr:`warnings` as Python warnings (for library users)."""
         for text in self.warnings:
             _warnings.warn(text, stacklevel=2)
-
-
-def _field(rows: npt.NDArray[np.uint8], start: int, mask: int) -> npt.NDArray[np.int64]:
-    n = rows.shape[0]
-    padded = np.zeros((n, 8), dtype=np.uint8)
-    padded[:, : rows.shape[1]] = rows
-    word = padded.view("<u8").reshape(n)
-    return ((word >> np.uint64(start)) & np.uint64(mask)).astype(np.int64)
 
 
 def _parse_event(raw: bytes, off: int, warnings: list[str]) -> Event:

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from drivers.codec import Codec, Receiver
 from drivers.drive_time import extend_u32, place_low_bits_scalar
-from drivers.e2e import ROW_CHECKS, CounterTracker, check_counter_rows
+from drivers.e2e import FRAME_CHECKS, CounterTracker, check_counter_rows
 from drivers.telemetry_batch import TELEMETRY_STREAMS, TelemetryBatch
 from drivers.telemetry_buffer import TelemetryStore
 
@@ -30,7 +30,7 @@ def test_vectorised_counter_check_equals_the_scalar_tracker(counters: list[int],
         vector.check(counters[0] if counters else 0)
     expected = [scalar.check(c) for c in counters]
     codes, lost = check_counter_rows(vector, np.array(counters, dtype=np.int64))
-    assert [(ROW_CHECKS[int(k)], int(n)) for k, n in zip(codes, lost, strict=True)] == expected
+    assert [(FRAME_CHECKS[int(k)], int(n)) for k, n in zip(codes, lost, strict=True)] == expected
     assert (vector.last, vector.candidate) == (scalar.last, scalar.candidate)
 
 
