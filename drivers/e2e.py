@@ -417,34 +417,49 @@ def _check_broken_stream(tracker: CounterTracker, values: npt.NDArray[np.int64]
     n = int(values.shape[0])
     step = np.zeros(n, dtype=np.int64)
     step[1:] = (values[1:] - values[:-1]) % COUNTER_MODULO
-    accepted_run_end = _next_index((step < 1) | (step > MAX_DELTA))
-    same_run_end = _next_index(step != 0)
-    in_accepted_run = np.zeros(n, dtype=bool)
-    codes = np.empty(n, dtype=np.int8)
-    lost = np.zeros(n, dtype=np.int64)
+    # Python lists: the loop below reads single elements (much cheaper than numpy scalars)
+    accepted_run_end = _next_index((step < 1) | (step > MAX_DELTA)).tolist()
+    same_run_end = _next_index(step != 0).tolist()
+    counters = values.tolist()
+    check = tracker.check
     single: list[tuple[int, int, int]] = []  # (index, code, lost) of the frames checked
+    runs: list[tuple[int, int, int]] = []  # (start, end, code) of the frames not checked
     i = 0
     while i < n:
-        check, count = tracker.check(int(values[i]))
-        code = CHECK_CODE[check]
+        outcome, count = check(counters[i])
+        code = CHECK_CODE[outcome]
         single.append((i, code, count))
         end = i + 1
         if end < n:
-            if check.usable:
-                end = int(accepted_run_end[end])
+            if outcome.usable:  # the frames that follow it by 1..MAX_DELTA: accepted
+                end = accepted_run_end[end]
                 if end > i + 1:
-                    in_accepted_run[i + 1:end] = True
-                    tracker.last = int(values[end - 1])
+                    runs.append((i + 1, end, _OK))
+                    tracker.last = counters[end - 1]
                     tracker.candidate = None
             else:  # repeated or out of order: equal counters after it end the same way
-                end = int(same_run_end[end])
-                codes[i + 1:end] = code
+                end = same_run_end[end]
+                if end > i + 1:
+                    runs.append((i + 1, end, code))
         i = end
-    codes[in_accepted_run] = np.where(step[in_accepted_run] > 1, _LOST_BEFORE, _OK)
-    lost[in_accepted_run] = step[in_accepted_run] - 1
-    if single:
-        index, single_codes, single_lost = (list(column) for column in zip(*single, strict=True))
-        codes[index] = single_codes
-        lost[index] = single_lost
+    codes = np.empty(n, dtype=np.int8)
+    lost = np.zeros(n, dtype=np.int64)
+    if runs:  # label every frame of a run with its run's number (runs do not overlap)
+        start, stop, run_code = (np.array(column, dtype=np.int64)
+                                 for column in zip(*runs, strict=True))
+        number = np.arange(1, start.shape[0] + 1, dtype=np.int64)
+        label = np.zeros(n + 1, dtype=np.int64)
+        label[start] += number
+        label[stop] -= number
+        inside = np.cumsum(label[:n])
+        member = inside > 0
+        run_codes = run_code[inside[member] - 1]
+        accepted = run_codes == _OK
+        member_step = step[member]
+        codes[member] = np.where(accepted & (member_step > 1), _LOST_BEFORE, run_codes)
+        lost[member] = np.where(accepted, member_step - 1, 0)
+    index, single_codes, single_lost = (list(column) for column in zip(*single, strict=True))
+    codes[index] = single_codes
+    lost[index] = single_lost
     return codes, lost
 
