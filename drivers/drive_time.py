@@ -30,16 +30,17 @@ def unwrap(values: npt.ArrayLike, bits: int = FULL_BITS) -> npt.NDArray[np.int64
 
 
 def place_low_bits(
-    low: npt.ArrayLike, reference: npt.ArrayLike, bits: int = LOW_BITS
+    low: npt.ArrayLike, reference: npt.ArrayLike, bits: npt.ArrayLike = LOW_BITS
 ) -> npt.NDArray[np.int64]:
     """Full times congruent to ``low`` modulo 2**bits nearest to ``reference``.
 
     ``reference`` is a full (unwrapped) time close to the sample, e.g. the
     latest full DriveTime seen before it; it must be within 2**(bits-1) us.
+    ``bits`` may differ per sample (an array, e.g. frames of several messages).
     """
     lo = np.asarray(low, dtype=np.int64)
     ref = np.asarray(reference, dtype=np.int64)
-    modulo = np.int64(1 << bits)
+    modulo = np.left_shift(np.int64(1), np.asarray(bits, dtype=np.int64))
     delta = (lo - ref) % modulo
     delta = np.where(delta >= modulo // 2, delta - modulo, delta)
     return ref + delta

@@ -5,14 +5,14 @@
 with numpy over the whole batch:
 
 * the frames are grouped by message with one stable sort, so each message is a slice;
-* every field of every frame comes out of one (frames, fields) matrix, built from
-  per-message tables of shifts, masks, signs and scales (the arithmetic cantools
-  uses: ``raw * scale + offset``, integers stay integers);
+* every field of every frame comes out of one (frames, fields) matrix, from the
+  per-message tables of :class:`drivers.field_table.FieldTable` (derived from the DBC;
+  the arithmetic cantools uses: ``raw * scale + offset``, integers stay integers);
 * the text of narrow float fields is remembered per raw value (a float's ``repr``
   is most of the cost of its JSON, and the value is a function of the raw bits);
 * each message's records are one ``%`` over its template, repeated;
 * drive times are placed with one running reference over arrival order (the last
-  full DriveTime, kept between batches).
+  full DriveTime, kept between batches), by :mod:`drivers.drive_time`.
 """
 
 from __future__ import annotations
@@ -34,12 +34,11 @@ from bench.recording.frame_decoder import (
     TIME_NONE,
     MessageDecoder,
 )
-from bench.recording.schemas import DRIVE_TIME_LOW_SIGNAL, DRIVE_TIME_SIGNAL
+from drivers.drive_time import place_low_bits, unwrap
 from drivers.e2e import FrameCheck
+from drivers.field_table import WORD_BYTES, FieldTable, frame_words
 
 CACHED_BITS = 16  # float fields this narrow keep the text of each raw value seen (<= 64 Ki)
-_U32 = 1 << 32
-_UNSIGNED = 1 << 62  # sign limit of fields that are not signed (never reached)
 _CHECK_NAMES = np.array([c.value for c in CHECKS], dtype=object)
 
 
@@ -56,9 +55,8 @@ class DecodedFrames:
 def _matrix_ready(dec: MessageDecoder) -> bool:
     """Whether the tables can decode ``dec`` (otherwise the scalar path: multiplexed,
     longer than 8 bytes, or fields that do not fit a 64-bit word as int64)."""
-    return (dec.template is not None and dec.length <= 8 and bool(dec.fields)
-            and all(f.start + f.modulus.bit_length() - 1 <= 64 and f.modulus <= 1 << 62
-                    for f in dec.fields))
+    return (dec.template is not None and dec.length <= WORD_BYTES and bool(dec.fields)
+            and all(f.fits_word for f in dec.fields))
 
 
 def _cached(dec: MessageDecoder) -> list[bool]:
@@ -95,16 +93,9 @@ class BatchDecoder:
         self._kinds = np.array([d.time_kind for d in decs], dtype=np.int8)
         self._bits = np.array([d.time_bits for d in decs], dtype=np.int64)
         self._ready = [_matrix_ready(d) for d in decs]
-        width = max([len(d.fields) for d, ok in zip(decs, self._ready, strict=True) if ok]
-                    + [1])
-        shape = (len(decs), width)
-        self._shift = np.zeros(shape, dtype=np.uint64)
-        self._mask = np.zeros(shape, dtype=np.uint64)
-        self._sign_limit = np.full(shape, _UNSIGNED, dtype=np.int64)
-        self._modulus = np.zeros(shape, dtype=np.int64)
-        self._scale = np.ones(shape, dtype=np.float64)
-        self._offset = np.zeros(shape, dtype=np.float64)
-        self._cache_base = np.full(shape, -1, dtype=np.int64)  # -1: no text cache
+        self._table = FieldTable([d.fields if ok else () for d, ok in zip(decs, self._ready,
+                                                                            strict=True)])
+        self._cache_base = np.full(self._table.shift.shape, -1, dtype=np.int64)  # -1: none
         self._time_column = np.zeros(len(decs), dtype=np.intp)
         self._template: list[str] = []
         self._template_ok: list[str] = []
@@ -116,19 +107,12 @@ class BatchDecoder:
             if not ready:
                 continue
             for j, (f, cached) in enumerate(zip(dec.fields, _cached(dec), strict=True)):
-                self._shift[row, j], self._mask[row, j] = f.start, f.mask
-                if f.sign_limit <= f.mask:
-                    self._sign_limit[row, j] = f.sign_limit
-                self._modulus[row, j] = f.modulus
-                if not f.integral:
-                    self._scale[row, j], self._offset[row, j] = f.scale, f.offset
                 if cached:
                     self._cache_base[row, j] = cache_size
                     cache_size += f.mask + 1
-                if f.name == (DRIVE_TIME_SIGNAL if dec.time_kind == TIME_FULL
-                              else DRIVE_TIME_LOW_SIGNAL):
+                if dec.time_field is not None and f.name == dec.time_field.name:
                     self._time_column[row] = j
-        self._signed = bool((self._sign_limit != _UNSIGNED).any())
+
         self._texts = np.empty(cache_size, dtype=object)
         self._text_known = np.zeros(cache_size, dtype=bool)
 
@@ -140,7 +124,7 @@ class BatchDecoder:
         :data:`~bench.recording.frame_check.CHECKS`) into one JSON record each; the
         records come out grouped by message (``json_frame`` gives each one's frame)."""
         n = int(frame_id.shape[0])
-        words = np.ascontiguousarray(payload, dtype=np.uint8).view("<u8").reshape(n)
+        words = frame_words(payload)
         members = usable.nonzero()[0]
         ids = frame_id[members].astype(np.int64)
         order = np.argsort(ids, kind="stable")
@@ -195,12 +179,7 @@ class BatchDecoder:
                 ) -> tuple[npt.NDArray[np.int64], npt.NDArray[np.float64], npt.NDArray[Any]]:
         """Every field of every frame: raw (sign-extended) values, scaled values, and the
         text of the cached float fields (object array; None elsewhere)."""
-        unsigned = ((words[:, None] >> self._shift[rows]) & self._mask[rows]).astype(np.int64)
-        raw = unsigned
-        if self._signed:
-            limit = self._sign_limit[rows]
-            raw = np.where(unsigned >= limit, unsigned - self._modulus[rows], unsigned)
-        values = raw * self._scale[rows] + self._offset[rows]
+        unsigned, raw, values = self._table.decode(words, rows)
         texts = np.empty(raw.shape, dtype=object)
         base = self._cache_base[rows]
         cached = base >= 0
@@ -231,14 +210,13 @@ class BatchDecoder:
         ref = self.drive_ref_us
         full = (kind == TIME_FULL).nonzero()[0]
         times = np.zeros(0, dtype=np.int64)
-        if full.size:
+        if full.size:  # each full time extends the one before it (the last of the batch
+            # before, for the first): one unwrap over the reference and the batch's times
             raw = times_all[full]
-            previous = np.empty_like(raw)
-            previous[0] = raw[0] if ref is None else ref
-            previous[1:] = raw[:-1]
-            step = (raw - previous) % _U32
-            step[step >= _U32 // 2] -= _U32
-            times = previous[0] + np.cumsum(step)
+            if ref is None:
+                times = unwrap(raw, int(bits[full[0]]))
+            else:
+                times = unwrap(np.concatenate([[ref], raw]), int(bits[full[0]]))[1:]
             drive_us[full] = times
             known[full] = True
             self.drive_ref_us = int(times[-1])
@@ -251,9 +229,7 @@ class BatchDecoder:
                 fallback = np.int64(0 if ref is None else ref)
                 refs = (np.where(before >= 0, times[np.maximum(before, 0)], fallback)
                         if times.size else np.full(low.shape[0], fallback))
-                modulo = np.left_shift(np.int64(1), bits[low])
-                delta = (times_all[low] - refs) % modulo
-                drive_us[low] = refs + np.where(delta >= modulo // 2, delta - modulo, delta)
+                drive_us[low] = place_low_bits(times_all[low], refs, bits[low])
                 known[low] = True
         before_zero = known & (drive_us < 0)  # placed before drive time 0 (a frame out of
         if before_zero.any():  # order ahead of the first full time): no drive time, kept
