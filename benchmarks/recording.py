@@ -47,14 +47,15 @@ def make_frames(codec: Codec, n_frames: int) -> list[can.Message]:
     rng = np.random.default_rng(1)
     t_us = 1_000_000 + 1000 * np.arange(n_ms, dtype=np.int64)
     phase = 2 * np.pi * 21.5 * t_us / 1e6
+    low_time = codec.wrap_field("TelemetryPosition", "DriveTimeLow", t_us)
     columns = {
         "TelemetryForce": {"DriveTime": t_us, "Force": np.round(900 * np.cos(phase), 1)},
-        "TelemetryPosition": {"DriveTimeLow": t_us & 0xFFFFF,
+        "TelemetryPosition": {"DriveTimeLow": low_time,
                               "Position1": (np.degrees(phase) % 359.0),
                               "Position2": ((np.degrees(phase) + 120) % 359.0)},
-        "TelemetrySpeed": {"DriveTimeLow": t_us & 0xFFFFF, "Speed1": 1290 + rng.normal(0, 5, n_ms),
+        "TelemetrySpeed": {"DriveTimeLow": low_time, "Speed1": 1290 + rng.normal(0, 5, n_ms),
                            "Speed2": 1290 + rng.normal(0, 5, n_ms)},
-        "TelemetryCurrent": {"DriveTimeLow": t_us & 0xFFFFF,
+        "TelemetryCurrent": {"DriveTimeLow": low_time,
                              "Current1": rng.normal(3, 0.2, n_ms),
                              "Current2": rng.normal(3, 0.2, n_ms)},
         "DriveStatus": {"State": np.full(n_ms, 2), "Strategy": np.ones(n_ms),

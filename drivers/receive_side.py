@@ -35,7 +35,7 @@ from drivers.drive_records import Ack, DriveStatusValues, enum_or_int
 from drivers.drive_time import extend_u32
 from drivers.protocol import CommandKind, CommandResult, DriveState, Strategy
 from drivers.telemetry_batch import TelemetryBatch
-from drivers.telemetry_buffer import TelemetryStore
+from drivers.telemetry_buffer import DEFAULT_CYCLE_TIMES_US, TelemetryStore
 
 log = logging.getLogger(__name__)
 
@@ -71,7 +71,8 @@ class ReceiveSide:
     def __init__(self, codec: Codec, clock: str, history_s: float) -> None:
         self.codec = codec
         self.receiver = Receiver(codec)
-        self.store = TelemetryStore(history_s)
+        self.store = TelemetryStore(history_s, {name: codec.cycle_time_us(name)
+                                                for name in DEFAULT_CYCLE_TIMES_US})
         self.batch = TelemetryBatch(codec, self.receiver, self.store)
         self.cond = threading.Condition()
         self.listener_lock = threading.RLock()

@@ -7,12 +7,18 @@ the MCAP recording is the record of truth. Snapshots are frozen copies.
 from __future__ import annotations
 
 import threading
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 import numpy.typing as npt
 
 Int64Array = npt.NDArray[np.int64]
+# the cycle times of drivers/actuator.dbc (GenMsgCycleTime), when no codec gives them
+DEFAULT_CYCLE_TIMES_US: dict[str, int] = {
+    "TelemetryForce": 1_000, "TelemetryPosition": 1_000, "TelemetrySpeed": 10_000,
+    "TelemetryCurrent": 10_000, "DriveStatus": 20_000,
+}
 FloatArray = npt.NDArray[np.float64]
 
 
@@ -133,17 +139,24 @@ class TelemetrySnapshot:
 class TelemetryStore:
     """The client's ring buffers, sized for ``history_s`` seconds of each stream."""
 
-    def __init__(self, history_s: float = 60.0) -> None:
+    def __init__(self, history_s: float = 60.0,
+                 cycle_times_us: Mapping[str, int | None] | None = None) -> None:
+        """``cycle_times_us``: the DBC cycle time of each message
+        (:meth:`drivers.codec.Codec.cycle_time_us`); default: those of drivers/actuator.dbc."""
         if not history_s > 0:
             raise ValueError(f"expected history_s > 0, but got {history_s}")
-        fast = max(1, int(history_s * 1000))  # 1 ms streams (DBC GenMsgCycleTime)
-        slow = max(1, int(history_s * 100))  # 10 ms streams
-        status = max(1, int(history_s * 50))  # 20 ms DriveStatus (more in lockstep)
-        self.force = RingColumns(fast, 1)
-        self.positions = RingColumns(fast, 2)
-        self.speeds = RingColumns(slow, 2)
-        self.currents = RingColumns(slow, 2)
-        self.status = RingColumns(status * 4, 2, np.int64)
+        cycles = {**DEFAULT_CYCLE_TIMES_US, **{k: v for k, v in (cycle_times_us or {}).items()
+                                               if v}}
+
+        def capacity(message: str, factor: int = 1) -> int:
+            return max(1, int(history_s * 1e6 / cycles[message])) * factor
+
+        self.force = RingColumns(capacity("TelemetryForce"), 1)
+        self.positions = RingColumns(capacity("TelemetryPosition"), 2)
+        self.speeds = RingColumns(capacity("TelemetrySpeed"), 2)
+        self.currents = RingColumns(capacity("TelemetryCurrent"), 2)
+        # DriveStatus: more in lockstep (one at the end of every grant as well)
+        self.status = RingColumns(capacity("DriveStatus", 4), 2, np.int64)
 
     def clear(self) -> None:
         for ring in (self.force, self.positions, self.speeds, self.currents, self.status):

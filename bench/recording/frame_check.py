@@ -31,7 +31,6 @@ from drivers.e2e import (
     check_counter_streams,
     counter_of,
     counters_of,
-    crc8,
     crc8_id_states,
     crc8_mixed_rows,
 )
@@ -185,7 +184,7 @@ class FrameClassifier:
         if long_payloads:  # CAN FD lengths: the scalar CRC from the kept payload
             for k in (length > rows.shape[1]).nonzero()[0].tolist():
                 data = long_payloads[int(idx[k])]
-                good[k] = data[0] == crc8(int(ids[idx[k]]), data[1:])
+                good[k] = self._codec.check(int(ids[idx[k]]), data) is not FrameCheck.BAD_CRC
         return good
 
     def _check_counters(self, good: npt.NDArray[np.intp], rx: npt.NDArray[np.bool_],
