@@ -41,18 +41,19 @@ from drivers.e2e import (
     counter_of,
     counter_values,
     crc8,
-    crc8_rows,
     next_counter,
 )
 from drivers.errors import ProtocolError
+from drivers.row_codec import MessageRows, raw_field_rows
 from drivers.scalar_codec import ScalarMessageCodec
-
-CRC_SIGNAL = "CRC"
-COUNTER_SIGNAL = "Counter"
-E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
-IntValues = TypeVar("IntValues", int, npt.NDArray[np.int64])
-DRIVE_TIME_SIGNAL = "DriveTime"  # the drive's clock in us, modulo 2**length of the field
-DRIVE_TIME_LOW_SIGNAL = "DriveTimeLow"  # its low bits only (placed by the receiver)
+from drivers.signal_layout import (
+    COUNTER_SIGNAL,
+    CRC_SIGNAL,
+    DRIVE_TIME_LOW_SIGNAL,
+    DRIVE_TIME_SIGNAL,
+    E2E_SIGNALS,
+    SignalLayout,
+)
 
 
 def dbc_path() -> Path:
@@ -77,53 +78,6 @@ def load_database_string(text: str) -> Any:
         return cantools.database.load_string(text, database_format="dbc", strict=True)
     except Exception as exc:
         raise ProtocolError(f"cannot parse DBC text: {exc}") from exc
-
-
-@dataclass(frozen=True)
-class SignalLayout:
-    """Bit position and scaling of one signal, read from the DBC."""
-
-    name: str
-    start: int
-    length: int
-    signed: bool
-    scale: float
-    offset: float
-    minimum: float | None
-    maximum: float | None
-    unit: str
-
-    @property
-    def integral(self) -> bool:
-        return self.scale == 1 and self.offset == 0
-
-    @property
-    def raw_range(self) -> tuple[int, int]:
-        """The smallest and largest raw value the field holds."""
-        if self.signed:
-            return -(1 << (self.length - 1)), (1 << (self.length - 1)) - 1
-        return 0, (1 << self.length) - 1
-
-    @property
-    def carried_range(self) -> tuple[float, float]:
-        """The physical range the field's bits carry: its raw limits times scale plus offset."""
-        lo, hi = self.raw_range
-        return lo * self.scale + self.offset, hi * self.scale + self.offset
-
-
-@dataclass(frozen=True)
-class _MatrixLayout:
-    """The payload signals of one message as arrays (see :meth:`Codec._encode_matrix`)."""
-
-    names: tuple[str, ...]
-    integral: npt.NDArray[np.bool_]
-    scale: npt.NDArray[np.float64]
-    offset: npt.NDArray[np.float64]
-    low: npt.NDArray[np.int64]
-    high: npt.NDArray[np.int64]
-    mask: npt.NDArray[np.int64]
-    shift: npt.NDArray[np.uint64]
-    counter_shift: np.uint64
 
 
 @dataclass(frozen=True)
@@ -159,6 +113,9 @@ class ReceivedFrame:
     data: bytes
 
 
+IntValues = TypeVar("IntValues", int, npt.NDArray[np.int64])
+
+
 class Codec:
     """Stateless access to the protocol: layouts, scalar and vector encode/decode."""
 
@@ -171,7 +128,7 @@ class Codec:
             self._layouts[message.name] = tuple(self._signal_layout(message, s)
                                                for s in message.signals)
             self._check_e2e_layout(message)
-        self._matrix: dict[str, _MatrixLayout | None] = {}
+        self._rows: dict[str, MessageRows] = {}
         self._scalar: dict[str, ScalarMessageCodec] = {}
         for message in self.database.messages:
             fast = ScalarMessageCodec.build(message)
@@ -275,31 +232,7 @@ class Codec:
         Physical values are rounded to the signal's resolution and checked
         against its DBC range; a value outside raises :class:`ProtocolError`.
         """
-        message = self.message(name)
-        counter_arr = np.asarray(counters, dtype=np.int64)
-        n = counter_arr.shape[0]
-        matrix = self._matrix_layout(name)
-        if matrix is not None and n:
-            word = self._encode_matrix(name, matrix, columns, counter_arr, n)
-            if word is not None:
-                rows = word.astype("<u8").view(np.uint8).reshape(n, 8)[:, : message.length].copy()
-                rows[:, 0] = crc8_rows(message.frame_id, rows)
-                return rows
-        word = np.zeros(n, dtype=np.uint64)
-        for sig in self._layouts[name]:
-            if sig.name == CRC_SIGNAL:
-                continue
-            if sig.name == COUNTER_SIGNAL:
-                raw = counter_values(counter_arr)
-            else:
-                if sig.name not in columns:
-                    raise ProtocolError(f"encode_rows({name}): missing column {sig.name!r}")
-                raw = self._to_raw(name, sig, np.asarray(columns[sig.name]), n)
-            mask = np.int64((1 << sig.length) - 1) if sig.length < 64 else np.int64(-1)
-            word |= (raw & mask).astype(np.uint64) << np.uint64(sig.start)
-        rows = word.astype("<u8").view(np.uint8).reshape(n, 8)[:, : message.length].copy()
-        rows[:, 0] = crc8_rows(message.frame_id, rows)
-        return rows
+        return self._rows_of(name).encode(columns, counters)
 
     def decode_rows(
         self, name: str, rows: npt.NDArray[np.uint8]
@@ -309,44 +242,21 @@ class Codec:
         Values of rows whose CRC fails are still computed (the arrays stay
         aligned) but callers must drop them with the mask.
         """
-        message = self.message(name)
-        rows = np.ascontiguousarray(rows, dtype=np.uint8)
-        if rows.ndim != 2 or rows.shape[1] != message.length:
-            raise ProtocolError(
-                f"expected rows of {message.length} bytes for {name}, "
-                f"but got shape {rows.shape}"
-            )
-        n = rows.shape[0]
-        padded = np.zeros((n, 8), dtype=np.uint8)
-        padded[:, : message.length] = rows
-        word = padded.view("<u8").reshape(n)
-        crc_ok = rows[:, 0] == crc8_rows(message.frame_id, rows)
-        columns: dict[str, npt.NDArray[Any]] = {}
-        for sig in self._layouts[name]:
-            raw = (word >> np.uint64(sig.start)) & np.uint64((1 << sig.length) - 1)
-            values = raw.astype(np.int64)
-            if sig.signed:
-                values = np.where(values >= (1 << (sig.length - 1)),
-                                  values - (1 << sig.length), values)
-            if sig.integral:
-                columns[sig.name] = values
-            else:
-                columns[sig.name] = values * sig.scale + sig.offset
-        return columns, crc_ok
+        return self._rows_of(name).decode(rows)
+
+    def _rows_of(self, name: str) -> MessageRows:
+        rows = self._rows.get(name)
+        if rows is None:
+            message = self.message(name)
+            rows = self._rows[name] = MessageRows(name, int(message.frame_id),
+                                                  int(message.length), self._layouts[name])
+        return rows
 
     def signal_rows(self, name: str, signal: str,
                     rows: npt.NDArray[np.uint8]) -> npt.NDArray[np.int64]:
         """The raw field of ``signal`` (sign-extended, unscaled) in each of ``rows``:
         ``(n, w)`` frames of message ``name``, ``w <= 8`` (zero padded or the DLC)."""
-        sig = self._signal(name, signal)
-        n = rows.shape[0]
-        padded = np.zeros((n, 8), dtype=np.uint8)
-        padded[:, : rows.shape[1]] = rows
-        word = padded.view("<u8").reshape(n)
-        raw = ((word >> np.uint64(sig.start)) & np.uint64((1 << sig.length) - 1)).astype(np.int64)
-        if sig.signed:
-            raw = np.where(raw >= (1 << (sig.length - 1)), raw - (1 << sig.length), raw)
-        return raw
+        return raw_field_rows(self._signal(name, signal), rows)
 
     def drive_time_layout(self, name: str) -> SignalLayout | None:
         """The drive-time field of message ``name``: its full ``DriveTime`` (the drive's
@@ -411,65 +321,6 @@ class Codec:
                             f"but got {signal!r}")
 
     # -- internals ---------------------------------------------------------
-    def _matrix_layout(self, name: str) -> _MatrixLayout | None:
-        """Per-message constants for encoding all signals in a few 2-D numpy operations."""
-        if name in self._matrix:
-            return self._matrix[name]
-        sigs = tuple(s for s in self._layouts[name] if s.name not in E2E_SIGNALS)
-        layout = None
-        if all(s.length <= 52 for s in sigs):  # raw values exact in float64
-            layout = _MatrixLayout(
-                names=tuple(s.name for s in sigs),
-                integral=np.array([s.integral for s in sigs]),
-                scale=np.array([s.scale for s in sigs]),
-                offset=np.array([s.offset for s in sigs]),
-                low=np.array([s.raw_range[0] for s in sigs]),
-                high=np.array([s.raw_range[1] for s in sigs]),
-                mask=np.array([(1 << s.length) - 1 for s in sigs], dtype=np.int64),
-                shift=np.array([s.start for s in sigs], dtype=np.uint64),
-                counter_shift=np.uint64(self._counter_layout(name).start),
-            )
-        self._matrix[name] = layout
-        return layout
-
-    def _encode_matrix(self, name: str, m: _MatrixLayout, columns: Mapping[str, npt.ArrayLike],
-                       counters: npt.NDArray[np.int64], n: int) -> npt.NDArray[np.uint64] | None:
-        """The payload and counter of ``n`` frames as words; ``None``: take the per-signal
-        path (a missing column, or a value out of range: it raises the error)."""
-        if any(k not in columns for k in m.names):
-            return None
-        values = np.empty((n, len(m.names)), dtype=np.float64)
-        for j, key in enumerate(m.names):
-            values[:, j] = columns[key]  # broadcasts scalars, converts like astype
-        scaled = np.rint((values - m.offset) / m.scale)
-        raw_f = np.where(m.integral, np.trunc(values), scaled)  # astype(int64) truncates
-        if not np.all((raw_f >= m.low) & (raw_f <= m.high)):  # also catches NaN
-            return None
-        raw = raw_f.astype(np.int64)
-        word: npt.NDArray[np.uint64] = np.bitwise_or.reduce(
-            (raw & m.mask).astype(np.uint64) << m.shift, axis=1)
-        word |= counter_values(counters).astype(np.uint64) << m.counter_shift
-        return word
-
-    def _to_raw(
-        self, name: str, sig: SignalLayout, values: npt.NDArray[Any], n: int
-    ) -> npt.NDArray[np.int64]:
-        if values.shape != (n,):
-            values = np.broadcast_to(values, (n,))
-        if sig.integral:
-            raw = values.astype(np.int64)
-        else:
-            raw = np.rint((values.astype(np.float64) - sig.offset) / sig.scale).astype(np.int64)
-        lo, hi = sig.raw_range
-        if n and (raw.min() < lo or raw.max() > hi):
-            bad = values[(raw < lo) | (raw > hi)][0]
-            phys_lo, phys_hi = sig.carried_range
-            raise ProtocolError(
-                f"{name}.{sig.name}: expected a value in [{phys_lo:g}, {phys_hi:g}] {sig.unit}, "
-                f"but got {float(bad):g}"
-            )
-        return raw
-
     def _counter_layout(self, name: str) -> SignalLayout:
         return next(s for s in self._layouts[name] if s.name == COUNTER_SIGNAL)
 
@@ -591,3 +442,10 @@ def classify_messages(codec: Codec, messages: Iterable[can.Message]) -> Classifi
         code=np.array([r[2] for r in rows], dtype=np.int8),
         lost_before=np.array([r[3] for r in rows], dtype=np.int64),
         log_time_ns=np.array([r[4] for r in rows], dtype=np.int64))
+
+
+__all__ = [
+    "COUNTER_SIGNAL", "CRC_SIGNAL", "DRIVE_TIME_LOW_SIGNAL", "DRIVE_TIME_SIGNAL", "E2E_SIGNALS",
+    "Codec", "ReceivedFrame", "ReceivedRows", "Receiver", "SignalLayout", "Transmitter",
+    "classify_messages", "dbc_path", "load_database", "load_database_string",
+]
