@@ -13,6 +13,13 @@ Time (DESIGN.md): procedures wait with :meth:`DriveClient.advance_until` in
 drive time. With ``clock="lockstep"`` that grants time slices (TimeGrant) and
 waits for the drive's end-of-grant DriveStatus; with ``clock="realtime"`` it
 just waits for telemetry to reach the target.
+
+Timeouts (:mod:`drivers.drive_waits`): in realtime ``telemetry_timeout_s`` and
+``ack_timeout_s`` are wall time. In lockstep outcomes depend on drive time only:
+telemetry missing for more than ``telemetry_timeout_s`` *of drive time* is
+TelemetryTimeout, and a drive that stops answering leaves a grant (a command, an
+identity request) unanswered, noticed after ``lockstep_backstop_s`` of wall time -- a
+backstop for a hung process, never the cause of a verdict.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from drivers.drive_records import (
     enum_or_int,
     format_drive_time,
 )
+from drivers.drive_waits import LOCKSTEP_BACKSTOP_S, Patience, TelemetryWatch
 from drivers.e2e import FrameStats, next_counter
 from drivers.errors import (
     BusError,
@@ -88,6 +96,7 @@ class DriveClient:
         heartbeat_period_s: float = 0.05,
         ack_timeout_s: float = 1.0,
         telemetry_timeout_s: float = 0.5,
+        lockstep_backstop_s: float = LOCKSTEP_BACKSTOP_S,
         grant_step_us: int = DEFAULT_GRANT_STEP_US,
         history_s: float = 60.0,
         progress: ProgressHook | None = None,
@@ -98,6 +107,7 @@ class DriveClient:
         for name, value in (("heartbeat_period_s", heartbeat_period_s),
                             ("ack_timeout_s", ack_timeout_s),
                             ("telemetry_timeout_s", telemetry_timeout_s),
+                            ("lockstep_backstop_s", lockstep_backstop_s),
                             ("grant_step_us", grant_step_us)):
             if not value > 0:
                 raise CommandInvalid(f"{name}: expected a value > 0, but got {value}")
@@ -126,6 +136,8 @@ class DriveClient:
         self._sequence = 0
         self._pending: dict[int, tuple[CommandKind, str]] = {}
         self._last_progress_wall = 0.0
+        self._patience = Patience(clock, lockstep_backstop_s)  # guarded by self._cond
+        self._telemetry_watch = TelemetryWatch(telemetry_timeout_s)
 
     @property
     def error_frames(self) -> int:
@@ -352,21 +364,20 @@ class DriveClient:
     def wait_ack(self, sequence: int, timeout_s: float | None = None, *,
                  check: bool = True) -> Ack:
         """Wait for the acknowledgement of ``sequence``; CommandRejected if refused (check)."""
-        timeout = self.ack_timeout_s if timeout_s is None else timeout_s
-        deadline = time.monotonic() + timeout
+        timeout = self._patience.bound(self.ack_timeout_s if timeout_s is None else timeout_s)
         with self._cond:
             kind, description = self._pending.get(sequence, (None, f"command {sequence}"))
-            while True:
+
+            def acknowledged() -> bool:
                 ack = self._rx.acks.get(sequence)
-                if ack is not None and (kind is None or ack.kind == kind):
-                    break
-                self._check_bus()
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    raise TelemetryTimeout(
-                        f"no acknowledgement of {description}, sequence {sequence}, "
-                        f"from the drive within {timeout:g} s")
-                self._cond.wait(min(remaining, _WAIT_POLL_S))
+                return ack is not None and (kind is None or ack.kind == kind)
+
+            if not self._patience.wait(self._cond, acknowledged, timeout, self._check_bus):
+                raise TelemetryTimeout(
+                    f"no acknowledgement of {description}, sequence {sequence}, "
+                    f"from the drive within {timeout:g} s "
+                    f"(last drive time {format_drive_time(self._rx.drive_time)})")
+            ack = self._rx.acks[sequence]
         if check and not ack.applied:
             raise CommandRejected(
                 f"the drive refused {description}, sequence {sequence}: {ack.result_name} "
@@ -380,17 +391,15 @@ class DriveClient:
         with self._cond:
             self._rx.identity_pages.clear()
         self._send("IdentityRequest", {})
-        deadline = time.monotonic() + timeout_s
+        timeout = self._patience.bound(timeout_s)
         with self._cond:
-            while not {0, 1, 2} <= self._rx.identity_pages.keys():
-                self._check_bus()
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
-                    got = sorted(self._rx.identity_pages)
-                    raise TelemetryTimeout(
-                        f"no identity from the drive within {timeout_s:g} s "
-                        f"(expected pages 0, 1, 2, but got {got or 'none'})")
-                self._cond.wait(min(remaining, _WAIT_POLL_S))
+            if not self._patience.wait(self._cond,
+                                       lambda: {0, 1, 2} <= self._rx.identity_pages.keys(),
+                                       timeout, self._check_bus):
+                got = sorted(self._rx.identity_pages)
+                raise TelemetryTimeout(
+                    f"no identity from the drive within {timeout:g} s "
+                    f"(expected pages 0, 1, 2, but got {got or 'none'})")
             p0, p1, p2 = (self._rx.identity_pages[i] for i in range(3))
         return Identity(
             firmware_version=(int(p0["FirmwareMajor"]), int(p0["FirmwareMinor"]),
@@ -405,8 +414,10 @@ class DriveClient:
         """Return once the drive's time has reached ``drive_time_us``; returns the drive time.
 
         lockstep: grants slices of at most ``grant_step_us`` and waits for each
-        end-of-grant DriveStatus; realtime: waits for telemetry. Raises
-        TelemetryTimeout after ``telemetry_timeout_s`` without valid frames and
+        end-of-grant DriveStatus; TelemetryTimeout when no telemetry came for more than
+        ``telemetry_timeout_s`` of drive time, or when a grant stays unanswered for
+        ``lockstep_backstop_s`` of wall time. realtime: waits for telemetry;
+        TelemetryTimeout after ``telemetry_timeout_s`` of wall time without valid frames.
         DriveFault when the drive reports State=Fault (unless ``allow_fault``).
         """
         target = int(drive_time_us)
@@ -423,12 +434,10 @@ class DriveClient:
                 return now
             if self.clock == "lockstep":
                 self._send("TimeGrant", {"GrantUntil": slice_end & U32_MASK})
-                # end of slice: the drive's end-of-grant DriveStatus (DriveTime == GrantUntil),
-                # or -- once the drive's time is known -- any status at or after it
-                self._wait_for(self._status_reached if known else self._grant_answered,
-                               slice_end, allow_fault)
+                self._await_grant(slice_end, known, allow_fault)
             else:
-                self._wait_for(self._time_reached, target, allow_fault)
+                self._wait_for(self._time_reached, target, allow_fault,
+                               self.telemetry_timeout_s, self._no_telemetry_message)
             self._report_progress()
 
     def _status_reached(self, time_us: int) -> bool:
@@ -441,7 +450,34 @@ class DriveClient:
     def _time_reached(self, time_us: int) -> bool:
         return self._rx.drive_time is not None and self._rx.drive_time >= time_us
 
-    def _wait_for(self, reached: Callable[[int], bool], time_us: int, allow_fault: bool) -> None:
+    def _await_grant(self, slice_end: int, known: bool, allow_fault: bool) -> None:
+        """Lockstep: wait for the answer to the grant until ``slice_end``, then check in drive
+        time that telemetry still comes."""
+        limit = self._patience.bound(self.telemetry_timeout_s)
+
+        def unanswered() -> str:
+            self._patience.gave_up()
+            return (f"the drive did not answer the time grant to drive time "
+                    f"{format_drive_time(slice_end)}: nothing valid received for {limit:g} s "
+                    f"of wall time (last drive time {format_drive_time(self._rx.drive_time)})")
+
+        # end of slice: the drive's end-of-grant DriveStatus (DriveTime == GrantUntil),
+        # or -- once the drive's time is known -- any status at or after it
+        self._wait_for(self._status_reached if known else self._grant_answered, slice_end,
+                       allow_fault, limit, unanswered)
+        with self._cond:
+            self._patience.answered()
+            self._flush_telemetry()  # the answer comes after every frame stamped up to it
+            self._telemetry_watch.check(self._rx.drive_time, self._rx.telemetry_time)
+
+    def _no_telemetry_message(self) -> str:
+        return (f"no telemetry from the drive for {self.telemetry_timeout_s:g} s "
+                f"(last drive time {format_drive_time(self._rx.drive_time)})")
+
+    def _wait_for(self, reached: Callable[[int], bool], time_us: int, allow_fault: bool,
+                  limit_s: float, timed_out: Callable[[], str]) -> None:
+        """Wait until ``reached(time_us)``; TelemetryTimeout with the message ``timed_out()``
+        after ``limit_s`` of wall time without a valid frame."""
         started = time.monotonic()
         with self._cond:
             while True:
@@ -452,14 +488,12 @@ class DriveClient:
                 self._check_fault(allow_fault)
                 self._check_bus()
                 idle = time.monotonic() - max(self._rx.last_valid_wall, started)
-                if idle >= self.telemetry_timeout_s:
+                if idle >= limit_s:
                     self._flush_telemetry()
                     idle = time.monotonic() - max(self._rx.last_valid_wall, started)
-                if idle >= self.telemetry_timeout_s:
-                    raise TelemetryTimeout(
-                        f"no telemetry from the drive for {self.telemetry_timeout_s:g} s "
-                        f"(last drive time {format_drive_time(self._rx.drive_time)})")
-                self._cond.wait(min(_WAIT_POLL_S, self.telemetry_timeout_s - idle))
+                if idle >= limit_s:
+                    raise TelemetryTimeout(timed_out())
+                self._cond.wait(min(_WAIT_POLL_S, limit_s - idle))
                 if self.progress is not None and self._progress_due():
                     self._cond.release()
                     try:
@@ -487,5 +521,5 @@ class DriveClient:
         self.progress(now, self._rx.store.force_amplitude_estimate())
 
 
-__all__ = ["CLOCK_MODES", "Ack", "ClockMode", "DriveClient", "DriveStatusValues", "Identity",
-           "ProgressHook"]
+__all__ = ["CLOCK_MODES", "LOCKSTEP_BACKSTOP_S", "Ack", "ClockMode", "DriveClient",
+           "DriveStatusValues", "Identity", "ProgressHook"]

@@ -86,6 +86,7 @@ class ReceiveSide:
         self.grant_raw: int | None = None  # GrantUntil of the slice being waited for
         self.grant_done = False
         self.status: DriveStatusValues | None = None
+        self.telemetry_time: int | None = None  # drive time of the newest valid telemetry
         self.last_valid_wall = time.monotonic()
         self.acks: dict[int, Ack] = {}
         self.identity_pages: dict[int, Mapping[str, float]] = {}
@@ -177,6 +178,7 @@ class ReceiveSide:
             self._observe(latest)
         if arrival is not None:  # valid telemetry arrived then (not now: at its arrival)
             self.last_valid_wall = max(self.last_valid_wall, arrival)
+            self.telemetry_time = self.store.newest_time()
             self.cond.notify_all()
 
     def settle_drive_time_locked(self) -> None:

@@ -83,6 +83,11 @@ class RingColumns:
                 order = (np.arange(self.capacity) + self._next) % self.capacity
             return self._time[order].copy(), self._values[order].copy()
 
+    def newest_time(self) -> int | None:
+        """The time of the row appended last (``None`` when empty)."""
+        with self._lock:
+            return int(self._time[self._next - 1]) if self._count else None
+
     def last_values(self, count: int) -> npt.NDArray[np.generic]:
         """The values of the newest ``count`` rows (fewer if not that many)."""
         with self._lock:
@@ -161,6 +166,12 @@ class TelemetryStore:
     def clear(self) -> None:
         for ring in (self.force, self.positions, self.speeds, self.currents, self.status):
             ring.clear()
+
+    def newest_time(self) -> int | None:
+        """Drive time of the newest telemetry sample of any stream (``None`` when empty)."""
+        times = [t for ring in (self.force, self.positions, self.speeds, self.currents)
+                 if (t := ring.newest_time()) is not None]
+        return max(times, default=None)
 
     def snapshot(self) -> TelemetrySnapshot:
         f_t, f_v = self.force.snapshot()

@@ -40,6 +40,8 @@ class ScriptedDrive:
         decide: Decision | None = None,
         answer_commands: bool = True,
         silent_after_us: int | None = None,
+        telemetry_until_us: int | None = None,
+        grant_delay_s: float = 0.0,
         fault_at_us: int | None = None,
         fault_bits: int = 0b1,
     ) -> None:
@@ -53,6 +55,8 @@ class ScriptedDrive:
         self.decide = decide
         self.answer_commands = answer_commands
         self.silent_after_us = silent_after_us
+        self.telemetry_until_us = telemetry_until_us  # no telemetry after it (status goes on)
+        self.grant_delay_s = grant_delay_s  # wall time before each grant is worked off
         self.fault_at_us = fault_at_us
         self.fault_bits_on_fault = fault_bits
         self.state = DriveState.DISABLED
@@ -106,6 +110,8 @@ class ScriptedDrive:
         self.received.append((frame.name, signals))
         if frame.name == "TimeGrant" and self.clock == "lockstep":
             target = extend_u32(int(signals["GrantUntil"]), self.time_us)
+            if self.grant_delay_s:  # a slow machine: the answer comes late in wall time
+                self._stop.wait(self.grant_delay_s)
             self._advance_to(target)
             if not self._silent(self.time_us):
                 self._status()
@@ -161,6 +167,10 @@ class ScriptedDrive:
                     and self.state != DriveState.FAULT and self.fault_bits == 0:
                 self.state, self.fault_bits = DriveState.FAULT, self.fault_bits_on_fault
             if self._silent(t):
+                continue
+            if self.telemetry_until_us is not None and t > self.telemetry_until_us:
+                if ms % 20 == 0:
+                    self._status()
                 continue
             force = max(-3276.8, min(3276.7, round(self.force_at(t), 1)))
             self.send("TelemetryForce", {"DriveTime": t & U32, "Force": force})

@@ -178,12 +178,37 @@ def test_corrupted_telemetry_is_counted_and_never_used(client_bus: can.BusABC,
         assert np.all(np.diff(series.time_us) > 0)
 
 
-def test_drive_that_stops_answering_raises_telemetry_timeout(client_bus: can.BusABC,
-                                                             node_bus: can.BusABC) -> None:
-    # silent from 0.2 s: the last frame is the 1 ms sample at 0.199 s
+def test_drive_that_stops_answering_leaves_its_grant_unanswered(client_bus: can.BusABC,
+                                                               node_bus: can.BusABC) -> None:
+    # silent from 0.2 s: the last frame is the 1 ms sample at 0.199 s, the grant to 0.2 s
+    # gets no end-of-grant DriveStatus; the backstop only has to outlast a loaded machine's
+    # answer to the grants before (nothing answers after the silence, whatever its length)
     node = VirtualActuatorNode(node_bus, build_ideal_drive(), clock="lockstep",
                                link_defects=LinkDefects(stop_answering_at_s=0.2))
-    with node, DriveClient(client_bus, clock="lockstep", telemetry_timeout_s=0.3) as client, \
-            pytest.raises(TelemetryTimeout, match=r"no telemetry from the drive for 0\.3 s "
-                                                  r"\(last drive time 0\.199000 s\)"):
+    with node, DriveClient(client_bus, clock="lockstep", lockstep_backstop_s=2.0) as client, \
+            pytest.raises(TelemetryTimeout) as info:
         client.advance_until(500_000)
+    assert str(info.value) == (
+        "the drive did not answer the time grant to drive time 0.200000 s: nothing valid "
+        "received for 2 s of wall time (last drive time 0.199000 s)")
+
+
+@pytest.mark.parametrize(("timeout_s", "detected_us"), [(0.3, 600_000), (0.301, 700_000)])
+def test_telemetry_dropout_in_lockstep_is_measured_in_drive_time(
+        client_bus: can.BusABC, node_bus: can.BusABC, timeout_s: float,
+        detected_us: int) -> None:
+    # no telemetry from 0.3 s on, DriveStatus answers every grant: the last sample is at
+    # 0.299 s; the first answered grant (100 ms each) more than the timeout after it fails
+    # (at 0.6 s: 0.301 s without, which is not more than a 0.301 s timeout)
+    node = VirtualActuatorNode(node_bus, build_ideal_drive(), clock="lockstep",
+                               link_defects=LinkDefects(dropout_start_s=0.3,
+                                                        dropout_duration_s=float("inf")))
+    with node, DriveClient(client_bus, clock="lockstep", telemetry_timeout_s=timeout_s) \
+            as client:
+        with pytest.raises(TelemetryTimeout) as info:
+            client.advance_until(2_000_000)
+        stopped_at = client.drive_time_us
+    assert stopped_at == detected_us
+    assert str(info.value) == (
+        f"no telemetry from the drive for {timeout_s:g} s of drive time (none since drive "
+        f"time 0.299000 s; drive time now {detected_us / 1e6:.6f} s)")

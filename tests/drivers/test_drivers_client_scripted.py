@@ -143,25 +143,70 @@ def test_amplitude_limit_follows_four_m_r_omega_squared() -> None:
         limits.check(expected + 0.1, 21.5, 0.0)
 
 
+@pytest.mark.parametrize(("clock", "bound_s"), [("lockstep", 0.3), ("realtime", 0.2)])
 def test_missing_acknowledgement_times_out(
-        client_bus: can.BusABC, scripted_drive: DriveFactory) -> None:
-    scripted_drive(clock="lockstep", answer_commands=False)
-    with DriveClient(client_bus, clock="lockstep", ack_timeout_s=0.2) as client:
+        client_bus: can.BusABC, scripted_drive: DriveFactory, clock: str,
+        bound_s: float) -> None:
+    # realtime waits ack_timeout_s; lockstep, where an answer costs no drive time, waits
+    # for the hung-process backstop instead (lowered here: nothing ever answers)
+    scripted_drive(clock=clock, answer_commands=False)
+    with DriveClient(client_bus, clock=clock,  # type: ignore[arg-type]
+                     ack_timeout_s=0.2, lockstep_backstop_s=0.3) as client:
         started = time.monotonic()
-        with pytest.raises(TelemetryTimeout, match=r"no acknowledgement of ForceCommand"):
+        with pytest.raises(TelemetryTimeout) as info:
             client.set_force(100.0, 21.5, 0.0)
         waited = time.monotonic() - started
-    assert 0.19 <= waited < 1.0
+    assert str(info.value).startswith(
+        "no acknowledgement of ForceCommand (100 N, 21.5 Hz, 0 deg), sequence 0, from the "
+        f"drive within {bound_s:g} s (last drive time ")
+    assert waited >= bound_s  # a lower bound: a busy machine only makes it longer
 
 
-def test_silent_drive_raises_telemetry_timeout_naming_the_last_drive_time(
+def test_silent_drive_leaves_the_grant_unanswered_naming_the_last_drive_time(
         client_bus: can.BusABC, scripted_drive: DriveFactory) -> None:
+    # the backstop must only outlast the answer to the first grant; after the silence
+    # nothing answers, so the outcome is the same for any backstop
     scripted_drive(clock="lockstep", silent_after_us=100_000)
-    with (DriveClient(client_bus, clock="lockstep", telemetry_timeout_s=0.2) as client,
+    with (DriveClient(client_bus, clock="lockstep", telemetry_timeout_s=0.2,
+                      lockstep_backstop_s=2.0) as client,
           pytest.raises(TelemetryTimeout) as info):
         client.advance_until(300_000)
-    assert str(info.value) == ("no telemetry from the drive for 0.2 s "
+    assert str(info.value) == ("the drive did not answer the time grant to drive time "
+                               "0.200000 s: nothing valid received for 2 s of wall time "
                                "(last drive time 0.100000 s)")
+
+
+@pytest.mark.parametrize(("timeout_s", "detected_us"), [(0.15, 300_000), (0.2999, 400_000),
+                                                        (0.3, 500_000)])
+def test_lockstep_telemetry_timeout_is_drive_time_without_telemetry(
+        client_bus: can.BusABC, scripted_drive: DriveFactory, timeout_s: float,
+        detected_us: int) -> None:
+    # telemetry stops after 0.1 s, DriveStatus answers every 100 ms grant: the first grant
+    # ending more than the timeout after 0.1 s fails (at 0.4 s 0.3 s have passed without:
+    # more than 0.2999 s, not more than 0.3 s)
+    scripted_drive(clock="lockstep", telemetry_until_us=100_000)
+    with DriveClient(client_bus, clock="lockstep", telemetry_timeout_s=timeout_s) as client:
+        with pytest.raises(TelemetryTimeout) as info:
+            client.advance_until(1_000_000)
+        stopped_at = client.drive_time_us
+    assert stopped_at == detected_us
+    assert str(info.value) == (
+        f"no telemetry from the drive for {timeout_s:g} s of drive time (none since drive "
+        f"time 0.100000 s; drive time now {detected_us / 1e6:.6f} s)")
+
+
+def test_lockstep_does_not_time_out_on_a_slow_machine(
+        client_bus: can.BusABC, scripted_drive: DriveFactory) -> None:
+    # each grant answered 0.4 s of wall time late, twice the telemetry timeout: in lockstep
+    # that is no loss of telemetry (the run is the same, only slower)
+    drive = scripted_drive(clock="lockstep", grant_delay_s=0.4)
+    with DriveClient(client_bus, clock="lockstep", telemetry_timeout_s=0.2) as client:
+        reached = client.advance_until(300_000)
+        snap = client.telemetry()
+    assert reached == 300_000
+    assert [int(s["GrantUntil"]) for n, s in drive.received if n == "TimeGrant"] == [
+        100_000, 200_000, 300_000]
+    np.testing.assert_array_equal(snap.force.time_us, np.arange(1_000, 300_001, 1_000))
 
 
 def test_drive_fault_stops_advance_unless_allowed(

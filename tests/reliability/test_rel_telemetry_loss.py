@@ -1,13 +1,18 @@
-"""Telemetry stops in the middle of a procedure: detected in bounded time, data kept.
+"""Telemetry stops in the middle of a procedure: detected, said in drive time, data kept.
 
-Three ways the telemetry can stop:
+Ways the telemetry can stop:
 
 * the drive stops answering (LinkDefects.stop_answering_at_s) during a lockstep run:
-  the client raises TelemetryTimeout within ``telemetry_timeout_s`` (+ one poll);
-* only the telemetry drops out (DriveStatus keeps coming) inside a measured span: the
-  run goes on, and the scorer turns the measurements of that span into ERROR;
+  the grant that crosses the silence stays unanswered and the client raises
+  TelemetryTimeout naming that grant and the last drive time (the wall clock only bounds
+  the wait, as a backstop for a hung process);
+* only the telemetry drops out (DriveStatus keeps coming): a short dropout inside a
+  measured span lets the run go on and the scorer turns the measurements of that span
+  into ERROR; one longer than the telemetry timeout *of drive time* stops a lockstep run
+  with TelemetryTimeout at a drive time fixed by the defect;
 * the ``virtual-hw serve --socketcand`` process is killed while the client advances
-  in realtime across processes: the client raises a DriverError within the bound.
+  in realtime across processes: the client raises a DriverError (realtime keeps its
+  wall-clock telemetry timeout; how fast is measured by benchmarks/detection.py).
 
 In each case the recording holds every sample up to the loss, without gaps.
 """
@@ -22,7 +27,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from rel_support import (
-    FrameTap,
     bench_run,
     control_frames,
     only,
@@ -45,9 +49,9 @@ from virtual_hw.ideal_model import build_ideal_drive
 from virtual_hw.interface import LinkDefects
 
 TELEMETRY_TIMEOUT_S = 0.3
-POLL_S = 0.05  # drivers.client._WAIT_POLL_S: waits wake this often to look at the clock
-# + scheduling slack: the suite shares 2 cores with the in-process node and recorder
-DETECTION_BOUND_S = TELEMETRY_TIMEOUT_S + 2 * POLL_S + 0.4
+# lockstep: nothing answers after the silence, so the backstop only has to outlast a loaded
+# machine's answers to the grants before it (the default, 10 s, in the bench run test)
+BACKSTOP_S = 5.0
 SILENT_AT_US = 4_000_000  # inside phase_step's observation (step applied at 3.04 s)
 
 
@@ -57,29 +61,31 @@ def force_times(path: Path) -> np.ndarray:
         return np.asarray(rec.signals("TelemetryForce").drive_time_us)
 
 
-def test_drive_that_stops_answering_is_detected_within_the_timeout(tmp_path: Path) -> None:
+def test_drive_that_stops_answering_is_detected_at_the_grant_it_leaves_unanswered(
+        tmp_path: Path) -> None:
     path = tmp_path / "silent.mcap"
-    tap = FrameTap()
     defects = LinkDefects(stop_answering_at_s=SILENT_AT_US / 1e6)
-    with rig(build_ideal_drive(), link_defects=defects,
-             client_kwargs={"telemetry_timeout_s": TELEMETRY_TIMEOUT_S}) as r:
-        r.client.add_listener(tap)
-        with Recorder(path) as recorder:
-            r.client.add_listener(recorder)
-            with pytest.raises(TelemetryTimeout, match="no telemetry from the drive") as info:
-                run_procedures(r.client, recorder, [get_procedure("phase_step")])
-            detected = time.time()
-            recorder.event("abort", drive_time_us=r.client.drive_time_us, reason=str(info.value))
-            r.client.remove_listener(recorder)
-    last_rx = max(m.timestamp for m in tap.frames if m.is_rx)
-    assert 0 < detected - last_rx <= DETECTION_BOUND_S, detected - last_rx
+    kwargs = {"telemetry_timeout_s": TELEMETRY_TIMEOUT_S, "lockstep_backstop_s": BACKSTOP_S}
+    with rig(build_ideal_drive(), link_defects=defects, client_kwargs=kwargs) as r, \
+            Recorder(path) as recorder:
+        r.client.add_listener(recorder)
+        with pytest.raises(TelemetryTimeout) as info:
+            run_procedures(r.client, recorder, [get_procedure("phase_step")])
+        detected_at = r.client.drive_time_us
+        recorder.event("abort", drive_time_us=detected_at, reason=str(info.value))
+        r.client.remove_listener(recorder)
+    assert detected_at == SILENT_AT_US - 1_000  # the last sample before the silence
+    message = str(info.value)
+    assert message.startswith("the drive did not answer the time grant to drive time ")
+    assert message.endswith(f"nothing valid received for {BACKSTOP_S:g} s of wall time "
+                            "(last drive time 3.999000 s)")
     # the recording is complete up to the loss: 1 ms samples without a hole
     t = force_times(path)
     assert t[-1] == SILENT_AT_US - 1_000
     assert np.all(np.diff(t) == 1_000)
     assert t[0] == 1_000
     scored = score_recording(path, load_spec())
-    assert "aborted" in scored.reason and "no telemetry" in scored.reason
+    assert "aborted" in scored.reason and "did not answer the time grant" in scored.reason
     for proc in scored.procedures:
         assert "TelemetryTimeout" in proc.reason
         for m in proc.measurements:
@@ -108,63 +114,74 @@ def test_telemetry_dropout_in_a_span_makes_its_measurements_error(tmp_path: Path
 def test_killed_virtual_hw_process_is_detected_across_processes(tmp_path: Path) -> None:
     """Realtime over socketcand: SIGKILL the drive process while the client waits."""
     path = tmp_path / "killed.mcap"
-    tap = FrameTap()
     with serve_socketcand("--clock", "realtime", "--model", "ideal") as served:
         bus = served.bus()
         try:
             client = DriveClient(bus, clock="realtime", telemetry_timeout_s=TELEMETRY_TIMEOUT_S)
             with client, Recorder(path) as recorder:
-                client.add_listener(tap)
                 client.add_listener(recorder)
                 client.advance_until(client.drive_time_us + 50_000)
                 client.enable()
                 client.set_force(800.0, 21.5, 0.0)
                 start_us = client.drive_time_us
-                killed_at: list[float] = []
 
                 def kill() -> None:
                     time.sleep(0.5)
                     served.process.kill()
-                    killed_at.append(time.time())
 
                 killer = threading.Thread(target=kill)
                 killer.start()
                 try:
-                    with pytest.raises(DriverError):
+                    with pytest.raises(DriverError) as info:
                         client.advance_until(start_us + 30_000_000)
-                    detected = time.time()
+                    stopped_at = client.drive_time_us
                 finally:
                     killer.join()
                 client.remove_listener(recorder)
         finally:
             bus.shutdown()
     served.process.wait(5)
-    last_rx = max(m.timestamp for m in tap.frames if m.is_rx)
-    assert last_rx <= killed_at[0] + 0.05
-    assert 0 < detected - killed_at[0] <= DETECTION_BOUND_S, detected - killed_at[0]
+    assert "no telemetry from the drive for 0.3 s" in str(info.value) \
+        or "CAN bus" in str(info.value), info.value
+    assert start_us < stopped_at < start_us + 30_000_000  # it ran on, then stopped
     t = force_times(path)
-    assert t[-1] >= start_us + 400_000  # it ran ~0.5 s after the command
+    assert t[-1] == stopped_at  # the client stopped at the last sample it was sent
+    assert t[-1] > start_us
     assert np.all(np.diff(t) == 1_000), "TCP loses nothing: contiguous up to the kill"
 
 
-def test_bench_run_with_a_silent_drive_stops_safely_and_reports_error(tmp_path: Path) -> None:
-    """`bench run`: the drive goes silent at 3.5 s: abort, disable frame sent, ERROR."""
-    proc = bench_run(tmp_path, "--procedure", "phase_step",
-                     "--virtual-set", "defects.stop_answering_at_s=3.5")
-    _, err = proc.communicate(timeout=120)
+SILENT = ("defects.stop_answering_at_s=3.5",)
+DROPOUT = ("defects.dropout_start_s=3.5", "defects.dropout_duration_s=inf")
+
+
+@pytest.mark.parametrize(("defects", "reason", "disabled"), [
+    (SILENT, "TelemetryTimeout: the drive did not answer the time grant to drive time "
+             "3.540000 s: nothing valid received for 10 s of wall time (last drive time "
+             "3.499000 s)", False),
+    (DROPOUT, "TelemetryTimeout: no telemetry from the drive for 0.5 s of drive time (none "
+              "since drive time 3.499000 s; drive time now 4.040000 s)", True),
+], ids=["silent", "dropout"])
+def test_bench_run_with_a_drive_gone_quiet_stops_safely_and_reports_error(
+        tmp_path: Path, defects: tuple[str, ...], reason: str, disabled: bool) -> None:
+    """`bench run`, lockstep: the drive goes silent, or only its telemetry stops, at 3.5 s:
+    abort with the drive time, disable frame sent, ERROR."""
+    args = [arg for item in defects for arg in ("--virtual-set", item)]
+    proc = bench_run(tmp_path, "--procedure", "phase_step", *args)
+    _, err = proc.communicate(timeout=300)
     assert proc.returncode == ExitCode.ERROR, err
-    assert "TelemetryTimeout: no telemetry from the drive for 0.5 s" in err
-    assert "could not disable the drive" in err  # it is silent: no acknowledgement
+    assert reason in err
+    # silent: no acknowledgement (the client, having waited out the backstop once, waits
+    # only the ack timeout); telemetry loss: the drive still answers commands
+    assert ("could not disable the drive" in err) is not disabled, err
     path = only(sorted(tmp_path.glob("*.mcap")))
     with Recording.open(path) as rec:
         assert not rec.truncated
-        abort = rec.events("abort")[0]
+        abort = only(rec.events("abort"))
+        assert reason in abort.fields["reason"]
+        assert abort.drive_time_us == (3_499_000 if not disabled else 4_040_000)
         disables = [c for c in control_frames(rec) if c.request == ControlRequest.DISABLE]
         assert disables and disables[0].log_time_s * 1e9 >= abort.log_time_ns - 1e6
-        # detection: the abort is logged within the timeout (+ poll) after the last frame
-        last_rx = max(m.timestamp for m in rec.frames() if m.is_rx)
-        assert 0 < abort.log_time_ns / 1e9 - last_rx <= 0.5 + DETECTION_BOUND_S
         t = rec.signals("TelemetryForce").drive_time_us
         assert t[-1] == 3_499_000 and np.all(np.diff(t) == 1_000)
     report = json.loads(only(sorted(tmp_path.glob("*.json"))).read_text())
-    assert report["outcome"] == "ERROR" and "TelemetryTimeout" in report["reason"]
+    assert report["outcome"] == "ERROR" and reason in report["reason"]

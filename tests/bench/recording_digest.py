@@ -1,0 +1,61 @@
+"""What a lockstep recording holds, as digests that leave out what the wall clock sets.
+
+Not a test module (no ``test_`` prefix); imported by tests/bench/test_recording_pin.py and
+test_bench_lockstep_under_load.py. Host times are left out (log times, the publish time of
+bench-to-drive frames, the run's start metadata), and so are Heartbeat frames: the
+heartbeat is paced by the wall clock on purpose (it proves the bench is alive), so how many
+are sent in a lockstep run depends on the machine's speed; in lockstep a valid grant counts
+as a heartbeat, so they change nothing the drive does.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import struct
+from collections import defaultdict
+from pathlib import Path
+
+from mcap.reader import make_reader
+
+HEARTBEAT_ID = 0x40  # drivers/actuator.dbc: BO_ 64 Heartbeat
+RAW_TOPIC = "/can/raw"
+RX_FLAG = 0x01  # bench.recording.schemas.FLAG_RX
+
+
+def stream_digests(path: Path) -> dict[str, tuple[int, str]]:
+    """(message count, sha256) per stream: raw frames per (direction, ID), each other topic."""
+    hashes: dict[str, hashlib._Hash] = defaultdict(hashlib.sha256)
+    counts: dict[str, int] = defaultdict(int)
+    with path.open("rb") as f:
+        for _schema, channel, message in make_reader(f).iter_messages():
+            topic, data = channel.topic, bytes(message.data)
+            if topic == RAW_TOPIC:
+                frame_id, flags = struct.unpack_from("<IB", data)
+                rx = bool(flags & RX_FLAG)
+                if frame_id == HEARTBEAT_ID:
+                    continue
+                key = f"{topic}/{'rx' if rx else 'tx'}/0x{frame_id:03X}"
+                # drive-to-bench frames carry their drive time as publish time
+                stamp = message.publish_time if rx else 0
+            elif topic == "/can/decoded/Heartbeat":
+                continue
+            else:
+                key = topic
+                decoded = json.loads(data)
+                stamp = 0 if decoded.get("drive_time_us") is None else message.publish_time
+            hashes[key].update(struct.pack("<qI", stamp, len(data)) + data)
+            counts[key] += 1
+    return {key: (counts[key], hashes[key].hexdigest()) for key in sorted(hashes)}
+
+
+def run_verdicts(record_path: Path) -> dict[str, object]:
+    """The run's outcome and every measurement's outcome and value (9 significant digits)."""
+    record = json.loads(record_path.read_text())
+    out: dict[str, object] = {"outcome": record["outcome"]}
+    for procedure in record["procedures"]:
+        for m in procedure["measurements"]:
+            value = m["value"]
+            out[f"{procedure['name']}.{m['name']}"] = [
+                m["outcome"], None if value is None else float(f"{value:.9g}")]
+    return out
