@@ -18,7 +18,6 @@ import time
 import xml.etree.ElementTree as ET
 from html.parser import HTMLParser
 from pathlib import Path
-from typing import Any
 
 import can
 import jsonschema
@@ -34,6 +33,7 @@ from bench.run_record import RunRecord, file_sha256, load_schema
 from drivers.codec import Codec, Transmitter
 from drivers.protocol import CommandKind, DriveState
 from procedures.results import Limit, MeasurementResult, ProcedureResult, ScoredRun
+from procedures.spec import load_spec
 
 US = 1_000_000
 FREQUENCY_HZ = 21.5
@@ -116,11 +116,6 @@ def write_step_recording(path: Path, tau_s: float, identity: str = "fw-A",
     return path
 
 
-@pytest.fixture
-def spec_module() -> Any:
-    return pytest.importorskip("procedures.spec", reason="needs procedures/spec.py")
-
-
 @pytest.fixture(scope="module")
 def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     root = tmp_path_factory.mktemp("recordings")
@@ -131,11 +126,11 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     }
 
 
-def test_record_from_a_real_recording(recordings: dict[str, Path], spec_module: Any) -> None:
+def test_record_from_a_real_recording(recordings: dict[str, Path]) -> None:
     path = recordings["fast"]
     from procedures.scoring import score_recording
 
-    spec = spec_module.load_spec()
+    spec = load_spec()
     record = RunRecord.from_recording(path, score_recording(path, spec))
     jsonschema.validate(record.to_dict(), load_schema())
     assert record.recording_sha256 == file_sha256(path)
@@ -185,8 +180,7 @@ def test_html_plots_a_recording_without_the_scorer(recordings: dict[str, Path],
     assert record.dut.serial == "SN-7" and record.station.id == "ci-1"
 
 
-def test_bench_report_writes_every_format(recordings: dict[str, Path], tmp_path: Path,
-                                          spec_module: Any) -> None:
+def test_bench_report_writes_every_format(recordings: dict[str, Path], tmp_path: Path) -> None:
     result = CliRunner().invoke(cli, ["report", str(recordings["fast"]), "--format",
                                       "terminal,json,junit,html,md", "-o", str(tmp_path)])
     assert result.exit_code in (0, 1, 3), result.output
@@ -205,8 +199,8 @@ def test_bench_report_writes_every_format(recordings: dict[str, Path], tmp_path:
     assert "settling_time" in (tmp_path / "fast.md").read_text(encoding="utf-8")
 
 
-def test_compare_recordings_finds_the_slow_build(recordings: dict[str, Path], tmp_path: Path,
-                                                 spec_module: Any) -> None:
+def test_compare_recordings_finds_the_slow_build(recordings: dict[str, Path],
+                                                 tmp_path: Path) -> None:
     runner = CliRunner()
     same = runner.invoke(cli, ["compare", str(recordings["fast"]), "--candidate",
                                str(recordings["fast2"])])
@@ -229,8 +223,7 @@ def test_compare_recordings_finds_the_slow_build(recordings: dict[str, Path], tm
 
 
 def test_compare_names_the_file_a_reader_warning_is_about(recordings: dict[str, Path],
-                                                          tmp_path: Path,
-                                                          spec_module: Any) -> None:
+                                                          tmp_path: Path) -> None:
     whole = recordings["fast2"].read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(whole[: len(whole) - 200])  # the summary and footer are gone

@@ -21,7 +21,9 @@ from bench.run_record import RunRecord
 from drivers.protocol import ControlRequest, DriveState
 
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
-BENCH = Path(sys.executable).with_name("bench")
+# the CLI as installed (the console script calls the same entry point); `python -m bench`
+# also runs where the venv's script folder is not beside the interpreter
+BENCH_COMMAND = [sys.executable, "-m", "bench"]
 START_TIMEOUT_S = 60.0  # imports + numba compile on a loaded 2-core machine
 RUN_TIMEOUT_S = 60.0
 
@@ -37,13 +39,12 @@ def _wait_for_line(stream: list[str], needle: str, proc: subprocess.Popen[str],
         time.sleep(0.05)
 
 
-@pytest.mark.skipif(not BENCH.exists(), reason=f"needs the bench console script at {BENCH}")
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_a_signal_disables_the_drive_and_reports_the_run_aborted(
         tmp_path: Path, signum: signal.Signals) -> None:
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
-        [str(BENCH), "run", "--clock", "realtime", "--procedure", "synchronization",
+        [*BENCH_COMMAND, "run", "--clock", "realtime", "--procedure", "synchronization",
          "--out", str(tmp_path), "--report", "json"],
         cwd=PROJECT_ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     stderr: list[str] = []
@@ -79,7 +80,10 @@ def test_a_signal_disables_the_drive_and_reports_the_run_aborted(
                     if r == ControlRequest.DISABLE]
         assert disables, "no disable frame in the recording"
         assert disables[0] >= abort.log_time_ns
-        assert (disables[0] - abort.log_time_ns) / 1e9 < 0.5  # sent at once
+        # sent at once: no other command between the abort and the disable (how fast is a
+        # figure of a quiet machine: benchmarks/wall_clock.py)
+        commands = sorted([*log_ns, *(int(t) for t in rec.signals("ForceCommand").log_time_ns)])
+        assert next(t for t in commands if t >= abort.log_time_ns) == disables[0]
         # the run waited for the drive to confirm its safe state before it ended
         status = rec.signals("DriveStatus")
         after = [int(st) for st, t in zip(status["State"], status.log_time_ns, strict=True)

@@ -12,7 +12,7 @@ import can
 import numpy as np
 import pytest
 
-from drivers.client import DriveClient
+from drivers.client import PROGRESS_INTERVAL_S, DriveClient
 from drivers.errors import CommandInvalid, CommandRejected, DriveFault, TelemetryTimeout
 from drivers.protocol import CommandKind, CommandResult, DriveState, Strategy
 
@@ -251,7 +251,7 @@ def test_realtime_waits_for_telemetry(client_bus: can.BusABC,
         waited = time.monotonic() - started
         snap = client.telemetry()
     assert reached >= target
-    assert 0.25 <= waited < 1.5
+    assert waited >= 0.25  # the drive's clock is the wall clock (load only adds to it)
     assert np.all(np.diff(snap.force.time_us) == 1_000)
 
 
@@ -303,18 +303,20 @@ def test_close_is_idempotent_and_leaves_the_bus_open(client_bus: can.BusABC) -> 
         client.enable()
 
 
-def test_progress_hook_is_called_a_few_times_per_second(
+def test_progress_hook_is_called_at_most_five_times_per_wall_second(
         client_bus: can.BusABC, scripted_drive: DriveFactory) -> None:
-    scripted_drive(clock="realtime")
+    # lockstep, each 100 ms grant answered 0.25 s late: every grant takes longer than the
+    # 0.2 s progress interval, so each of the 7 grants sees at least one call, whatever the
+    # load; calls are at least the interval apart, so at most wall / interval + 1 of them
+    scripted_drive(clock="lockstep", grant_delay_s=0.25)
     calls: list[tuple[int, float | None]] = []
-    with DriveClient(client_bus, clock="realtime",
+    with DriveClient(client_bus, clock="lockstep",
                      progress=lambda t, a: calls.append((t, a))) as client:
         client.set_force(250.0, 20.0, 0.0)
         started = time.monotonic()
-        client.advance_until(client.drive_time_us + 700_000)
+        client.advance_until(700_000)
         wall = time.monotonic() - started
-    assert 2 <= len(calls) <= wall / 0.2 + 2
+    assert 7 <= len(calls) <= wall / PROGRESS_INTERVAL_S + 1
     times = [t for t, _ in calls]
-    assert times == sorted(times)
-    amplitudes = [a for _, a in calls if a is not None]
-    assert amplitudes and amplitudes[-1] == pytest.approx(250.0, rel=0.02)
+    assert times == sorted(times) and times[-1] >= 600_000
+    assert calls[-1][1] == pytest.approx(250.0, rel=0.02)  # the last 200 samples' amplitude

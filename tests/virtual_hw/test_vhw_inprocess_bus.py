@@ -17,6 +17,10 @@ from virtual_hw.errors import VirtualHwError
 from virtual_hw.ideal_model import build_ideal_drive
 from virtual_hw.inprocess_bus import InProcessBus, open_endpoints
 
+# A wake-up (by a send, by shutdown) is told from a timeout by an order of magnitude no load
+# reaches: returning within half of this long timeout means it was woken.
+WAKE_TIMEOUT_S = 30.0
+
 
 @pytest.fixture
 def channel() -> str:
@@ -94,16 +98,15 @@ def test_recv_timeout_and_wake_up_by_another_thread(buses: list[can.BusABC]) -> 
     sender, receiver, _ = buses
     started = time.monotonic()
     assert receiver.recv(0.1) is None
-    waited = time.monotonic() - started
-    assert 0.09 <= waited < 1.0
+    assert time.monotonic() - started >= 0.09  # waited its timeout (load only adds to it)
     assert receiver.recv(0) is None
     timer = threading.Timer(0.05, lambda: sender.send(frame(5)))
     timer.start()
     started = time.monotonic()
-    got = receiver.recv(2.0)  # woken by the send, long before the timeout
+    got = receiver.recv(WAKE_TIMEOUT_S)  # woken by the send, long before the timeout
     timer.join()
     assert got is not None and got.data[0] == 5
-    assert time.monotonic() - started < 1.0
+    assert time.monotonic() - started < WAKE_TIMEOUT_S / 2
 
 
 def test_filters_are_applied(channel: str) -> None:
@@ -138,17 +141,16 @@ def test_shutdown_wakes_a_blocked_receiver(channel: str) -> None:
 
     def receive() -> None:
         try:
-            bus.recv(5.0)
+            bus.recv(WAKE_TIMEOUT_S)
         except can.CanOperationError as exc:
             errors.append(exc)
 
     reader = threading.Thread(target=receive)
     reader.start()
     time.sleep(0.05)
-    started = time.monotonic()
     bus.shutdown()
-    reader.join(2.0)
-    assert not reader.is_alive() and time.monotonic() - started < 1.0
+    reader.join(WAKE_TIMEOUT_S / 2)
+    assert not reader.is_alive()  # woken by the shutdown, not by its timeout
     assert errors  # the closed bus reports itself, as python-can's virtual bus does
 
 

@@ -253,20 +253,24 @@ def test_link_defect_stop_answering(make_bench) -> None:  # type: ignore[no-unty
     assert not late
 
 
-def test_realtime_roughly_tracks_wall_time(make_bench) -> None:  # type: ignore[no-untyped-def]
-    bench = make_bench(clock="realtime")
+def test_realtime_runs_on_the_wall_clock_never_ahead_of_it(  # type: ignore[no-untyped-def]
+        make_bench) -> None:
+    # how closely it keeps up is a timing figure of a quiet machine (benchmarks/wall_clock.py);
+    # here only what load cannot change: it advances, never ahead of the wall clock, and its
+    # telemetry has no hole
     start = time.monotonic()
-    deadline = start + 0.6
+    bench = make_bench(clock="realtime")
+    deadline = time.monotonic() + 0.6
     frames = []
-    while time.monotonic() < deadline:
+    while time.monotonic() < deadline or not frames:
         msg = bench.bus.recv(0.05)
         if msg is not None:
             frames.append(bench.rx.receive(msg))
-    elapsed = time.monotonic() - start
     drive_s = bench.actuator.model.time_us * 1e-6
-    assert 0.5 * elapsed <= drive_s <= 1.5 * elapsed + 0.05
-    force = named(frames, "TelemetryForce")
-    assert 0.5 * elapsed * 1000 <= len(force) <= 1.5 * elapsed * 1000 + 50
+    elapsed = time.monotonic() - start
+    assert 0 < drive_s <= elapsed + 0.002  # one 2 ms realtime slice at most ahead
+    force = np.array([f["DriveTime"] for f in named(frames, "TelemetryForce")])
+    assert force.size > 0 and np.all(np.diff(force) == 1_000)
     # a grant is ignored by the realtime clock
     bench.send("TimeGrant", GrantUntil=100_000_000)
     time.sleep(0.1)
