@@ -1,7 +1,9 @@
 """The Table 4 campaign on the cross-coupled physics model (virtual_hw.simulation).
 
 Nominal: every counted measurement must pass. Defects (slow: one campaign each):
-each injected defect must make exactly the measurements it affects fail.
+each injected defect must make exactly the measurements it affects fail. The same
+defects, each on only the procedures it affects, run in default CI
+(test_procedures_defect_matrix.py).
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from procedures_campaign_harness import record_campaign
+from procedures_defects import DEFECTS
 
 from drivers.protocol import Strategy
 from procedures.registry import all_procedures
@@ -47,28 +50,6 @@ def test_nominal_cross_coupled_has_no_failure_or_error(nominal_run: ScoredRun) -
 def test_nominal_cross_coupled_passes_every_table4_measurement(nominal_run: ScoredRun) -> None:
     assert _not_passing(nominal_run) == {}
     assert nominal_run.outcome is Outcome.PASS
-
-
-# defect -> {measurement: outcomes it may take}; every other counted measurement must pass
-FAILS = frozenset({Outcome.FAIL})
-DRIFTING = frozenset({Outcome.FAIL, Outcome.INCONCLUSIVE})
-DEFECTS: dict[str, dict[tuple[str, str], frozenset[Outcome]]] = {
-    # +20 deg on phi*: well beyond the 9 deg steady-state phase limit, after the phase
-    # step and at every point of the working band
-    "defects.phase_offset_deg=20": {("phase_step", "phase_error"): FAILS,
-                                    ("frequency_accuracy", "phase_error"): FAILS},
-    # f* 0.2 % high: beyond the 0.1 % frequency limit; the phase against the nominal
-    # reference then drifts 15 deg/s, so the phase step does not settle and its mean phase
-    # error has a wide spread (FAIL or, within that spread, INCONCLUSIVE)
-    "defects.frequency_scale_error=0.002": {
-        ("frequency_step", "frequency_error"): FAILS,
-        ("frequency_accuracy", "frequency_error"): FAILS,
-        ("phase_step", "settling_time"): FAILS,
-        ("phase_step", "phase_error"): DRIFTING,
-        ("frequency_accuracy", "phase_error"): DRIFTING},
-    # 300 N/s slew: the 300 N step takes 1 s, twice the 0.5 s settling limit
-    "defects.amplitude_slew_n_per_s=300": {("amplitude_step", "settling_time"): FAILS},
-}
 
 
 @pytest.mark.slow
