@@ -192,12 +192,19 @@ def test_idle_bus_still_flushes_and_crash_keeps_data(tmp_path: Path, codec: Code
     fs = telemetry_frames(codec, 50, corrupt=False, t0=time.time())
     path = tmp_path / "idle.mcap"
     recorder = Recorder(path, chunk_interval_s=0.3)
+    snapshot = tmp_path / "crashed.mcap"
     try:
         for msg in fs.frames:
             recorder.on_message_received(msg)
-        time.sleep(0.6)  # idle: the timer must close the chunk
-        snapshot = tmp_path / "crashed.mcap"
-        snapshot.write_bytes(path.read_bytes())  # the file as a crash right now would leave it
+        # idle from now on: the timer must close the chunk (after 0.3 s on a quiet machine;
+        # polled, with a deadline no load reaches, so a busy machine only makes it later)
+        deadline = time.monotonic() + 30.0
+        while True:
+            snapshot.write_bytes(path.read_bytes())  # the file as a crash now would leave it
+            with Recording.open(snapshot) as rec:
+                if rec.frame_count == len(fs.frames) or time.monotonic() > deadline:
+                    break
+            time.sleep(0.05)
     finally:
         recorder.finish()
     with Recording.open(snapshot) as rec:

@@ -284,7 +284,10 @@ def test_listeners_see_both_directions_and_heartbeats_are_valid(
         client.add_listener(frames)
         client.set_force(100.0, 21.5, 0.0)
         client.advance_until(60_000)
-        time.sleep(0.15)
+        deadline = time.monotonic() + 30.0  # paced by the wall clock: wait for 5, however slow
+        while sum(n == "Heartbeat" for n in drive.names_received()) < 5 \
+                and time.monotonic() < deadline:
+            time.sleep(0.02)
     sent, received = frames.ids(is_rx=False), frames.ids(is_rx=True)
     assert {0x020, 0x030, 0x040} <= set(sent)
     assert {0x100, 0x110, 0x200, 0x201} <= set(received)

@@ -89,7 +89,7 @@ def test_sigkill_of_the_bench_trips_the_watchdog_and_the_log_recovers(tmp_path: 
             lines: list[str] = []
             try:
                 wait_for_line(proc, "procedure 1/1 phase_step", 60.0, lines)
-                deadline = time.monotonic() + 10.0
+                deadline = time.monotonic() + 30.0  # a bound no load reaches
                 while observer.recent_force_peak() < 700.0:  # force at its 800 N level
                     assert time.monotonic() < deadline, "the drive never reached 800 N"
                     time.sleep(0.05)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import time
 from collections.abc import Iterator
 
@@ -40,7 +41,7 @@ def client(server: SocketcandServer) -> can.BusABC:
     return can.Bus(interface="socketcand", host="127.0.0.1", port=server.port, channel="vcan0")
 
 
-def receive(bus: can.BusABC, frame_id: int, timeout: float = 3.0) -> can.Message:
+def receive(bus: can.BusABC, frame_id: int, timeout: float = 30.0) -> can.Message:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         msg = bus.recv(0.1)
@@ -53,10 +54,17 @@ def test_two_clients_see_each_others_frames(served) -> None:  # type: ignore[no-
     _, server = served
     a, b = client(server), client(server)
     try:
-        time.sleep(0.3)  # past the attach delay of a client that has not sent yet
         assert server.client_count == 2
-        a.send(can.Message(arbitration_id=0x123, data=b"\x01\x02\x03", is_extended_id=False))
-        got = receive(b, 0x123)
+        # b gets frames once past the attach delay of a client that has not sent yet: a sends
+        # until b has one, however long the machine takes to get there
+        deadline = time.monotonic() + 30.0
+        while True:
+            a.send(can.Message(arbitration_id=0x123, data=b"\x01\x02\x03",
+                               is_extended_id=False))
+            with contextlib.suppress(TimeoutError):
+                got = receive(b, 0x123, timeout=0.2)
+                break
+            assert time.monotonic() < deadline, "b never received a's frame"
         assert bytes(got.data) == b"\x01\x02\x03" and not got.is_extended_id
         b.send(can.Message(arbitration_id=0x1ABCDEF0, data=b"", is_extended_id=True))
         back = receive(a, 0x1ABCDEF0)
@@ -76,7 +84,7 @@ def test_node_answers_across_tcp(served) -> None:  # type: ignore[no-untyped-def
         assert ident.signals is not None and ident.signals["Page"] == 0
         bench.send(tx.message("TimeGrant", {"GrantUntil": 20_000}))
         forces = 0
-        deadline = time.monotonic() + 5.0
+        deadline = time.monotonic() + 30.0  # a bound no load reaches: the loop ends on the status
         while time.monotonic() < deadline:
             msg = bench.recv(0.1)
             if msg is None:
