@@ -89,8 +89,9 @@ def wait_for_drive(client: Any, timeout_s: float = FIRST_CONTACT_TIMEOUT_S,
                    on_wait: Any = None, check: Any = None) -> int:
     """Advance until the drive's time is known (its first telemetry); returns the drive time.
 
-    Retries the client's ``advance_until`` (which gives up after its short telemetry
-    timeout) until ``timeout_s`` of wall time have passed; ``on_wait()`` is called
+    Retries the client's ``advance_until`` (which gives up after its telemetry timeout in
+    realtime, its backstop for a drive that does not answer in lockstep) until ``timeout_s``
+    of wall time have passed; ``on_wait()`` is called
     once when the first attempt times out, ``check()`` before every attempt.
     """
     from drivers.errors import TelemetryTimeout

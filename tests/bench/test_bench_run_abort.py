@@ -26,6 +26,11 @@ PROJECT_ROOT = Path(__file__).resolve().parents[2]
 BENCH_COMMAND = [sys.executable, "-m", "bench"]
 START_TIMEOUT_S = 60.0  # imports + numba compile on a loaded 2-core machine
 RUN_TIMEOUT_S = 60.0
+# The embedded realtime drive shares the bench's process: on a loaded machine its catch-up
+# after a stall handles the heartbeats that came meanwhile at one drive time, so it may see
+# more than 250 ms between them and fault (WATCHDOG) before the signal. The abort path
+# under test does not depend on the watchdog, so it is set far out.
+PATIENT_WATCHDOG = ("--virtual-set", "supervisor.watchdog_timeout_us=30000000")
 
 
 def _wait_for_line(stream: list[str], needle: str, proc: subprocess.Popen[str],
@@ -45,7 +50,7 @@ def test_a_signal_disables_the_drive_and_reports_the_run_aborted(
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(
         [*BENCH_COMMAND, "run", "--clock", "realtime", "--procedure", "synchronization",
-         "--out", str(tmp_path), "--report", "json"],
+         "--out", str(tmp_path), "--report", "json", *PATIENT_WATCHDOG],
         cwd=PROJECT_ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     stderr: list[str] = []
     reader = threading.Thread(target=lambda: stderr.extend(iter(proc.stderr.readline, "")),

@@ -134,11 +134,24 @@ def test_a_killed_bench_leaves_a_complete_file(tmp_path: Path) -> None:
         for msg in telemetry_frames(Codec(), 1000, corrupt=False).frames:
             recorder.on_message_received(msg)
         recorder.event("procedure_start", drive_time_us=0, procedure="p")
-        time.sleep(1.0)  # the writer thread hands everything to the worker
+        # until the worker has everything: its file shows it once the idle chunk closes
+        # (about 1 s on a quiet machine; polled, so a loaded machine only takes longer)
+        from pathlib import Path
+        from bench.recording.reader import Recording
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                with Recording.open(Path({str(path)!r})) as rec:
+                    if (rec.signals("TelemetryForce").drive_time_us.size == 1000
+                            and rec.events("procedure_start")):
+                        break
+            except Exception:
+                pass  # not readable yet
+            time.sleep(0.1)
         print(recorder.worker_pid, flush=True)
         os.kill(os.getpid(), signal.SIGKILL)
     """)
-    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=60,
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, timeout=120,
                           cwd=tmp_path, check=False)
     assert proc.returncode == -signal.SIGKILL, proc.stderr.decode()
     worker = int(proc.stdout.split()[0])

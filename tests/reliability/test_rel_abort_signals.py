@@ -24,11 +24,17 @@ from bench.recording.reader import Recording
 from drivers.protocol import CommandResult, ControlRequest
 
 RUNNING_BEFORE_SIGNAL_S = 1.5  # into the spin-up / settle of phase_step
+# The embedded realtime drive shares the bench's process: on a loaded machine its catch-up
+# after a stall handles the heartbeats that came meanwhile at one drive time, so it may see
+# more than 250 ms between them and fault (WATCHDOG) before the signal. The abort path
+# under test does not depend on the watchdog, so it is set far out.
+PATIENT_WATCHDOG = ("--virtual-set", "supervisor.watchdog_timeout_us=30000000")
 
 
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_signal_disables_the_drive_and_reports_aborted(tmp_path: Path, signum: int) -> None:
-    proc = bench_run(tmp_path, "--clock", "realtime", "--procedure", "phase_step")
+    proc = bench_run(tmp_path, "--clock", "realtime", "--procedure", "phase_step",
+                     *PATIENT_WATCHDOG)
     lines: list[str] = []
     try:
         wait_for_line(proc, "procedure 1/1 phase_step", 60.0, lines)

@@ -31,6 +31,7 @@ from procedures.results import Outcome
 from procedures.scoring import score_recording
 from procedures.spec import load_spec
 from virtual_hw.ideal_model import build_ideal_drive
+from virtual_hw.supervisor_records import SupervisorConfig
 
 RATED_HZ = 21.5
 
@@ -106,11 +107,17 @@ class SleepyListener(can.Listener):
 
 
 HOGS = 2  # CPU-bound processes, one per core of this machine
+# The realtime drive shares this process with the bench: on a loaded machine its catch-up
+# after a stall handles the heartbeats that came meanwhile at one drive time, so it may see
+# more than 250 ms between them and fault (WATCHDOG). What is measured here is the drive
+# time of the frames, not the watchdog (test_rel_watchdog_kill.py), so it is set far out.
+PATIENT_WATCHDOG = SupervisorConfig(watchdog_timeout_us=30_000_000)
 
 
 def test_realtime_run_under_load_keeps_every_frame_in_drive_time(tmp_path: Path) -> None:
     path = tmp_path / "loaded.mcap"
-    with rig(build_ideal_drive(), clock="realtime", start_node=False) as r:
+    with rig(build_ideal_drive(config=PATIENT_WATCHDOG), clock="realtime",
+             start_node=False) as r:
         client = r.client
         with Recorder(path) as recorder:
             client.add_listener(SleepyListener())
