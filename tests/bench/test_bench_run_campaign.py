@@ -179,8 +179,12 @@ def test_realtime_and_lockstep_give_the_same_verdicts_within_uncertainty(
     records = {}
     for clock in ("lockstep", "realtime"):
         out = tmp_path / clock
+        # the same drive in both; its watchdog far out: the embedded realtime drive shares
+        # the bench's process and, on a loaded machine, its catch-up after a stall can see
+        # more than 250 ms between heartbeats (WATCHDOG) -- not what is compared here
         result = invoke("--out", str(out), "--procedure", "frequency_step", "--clock", clock,
-                        "--report", "json")
+                        "--report", "json",
+                        "--virtual-set", "supervisor.watchdog_timeout_us=30000000")
         assert result.exit_code in (0, 1, 3), result.stderr
         (records[clock],) = [RunRecord.load(p) for p in out.glob("*.json")]
     lock, real = records["lockstep"], records["realtime"]
