@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import RecordingError, UsageError
+from bench.recording.integrity import SPEC_ATTACHMENT_PREFIX
 from bench.run_record import RunRecord
 
 
@@ -21,7 +22,9 @@ def is_recording(path: str | Path) -> bool:
     return Path(path).suffix.lower() == ".mcap"
 
 
-SPEC_ATTACHMENT_PREFIX = "spec/"  # bench/campaign_run.py attaches the spec file under it
+__all__ = ["SPEC_ATTACHMENT_PREFIX", "is_recording", "load_spec_for", "open_recording",
+           "print_warnings", "read_run", "read_run_with_warnings", "score_with_warnings",
+           "spec_of_recording"]
 
 
 def load_spec_for(spec_path: str | Path | None, recording: str | Path | None = None) -> Any:
@@ -37,7 +40,9 @@ def load_spec_for(spec_path: str | Path | None, recording: str | Path | None = N
 
 
 def spec_of_recording(path: str | Path) -> Any | None:
-    """The spec a recording was made with (its attachment), or None if it has none."""
+    """The spec a recording was made with (its attachment), or None if it has none, or
+    if the recording is damaged (:attr:`bench.recording.Recording.integrity_problems`:
+    scoring it gives ERROR whatever the spec, and a damaged spec is never used)."""
     import json
 
     from bench.recording import Recording
@@ -45,12 +50,21 @@ def spec_of_recording(path: str | Path) -> Any | None:
 
     _check_readable(path)
     with Recording.open(path) as recording:
+        if recording.integrity_problems:
+            return None
         attachments = dict(recording.attachments)
         overrides_text = recording.metadata.get("spec", {}).get("overrides", "")
     for name, data in attachments.items():
         if name.startswith(SPEC_ATTACHMENT_PREFIX):
             spec = load_spec_bytes(data, source=f"{path} (attached {name})")
-            overrides = json.loads(overrides_text) if overrides_text else {}
+            try:
+                overrides = json.loads(overrides_text) if overrides_text else {}
+            except ValueError as exc:
+                raise RecordingError(f"{path}: expected the spec metadata's overrides as "
+                                     f"JSON, but got {overrides_text[:80]!r} ({exc})") from None
+            if not isinstance(overrides, dict):
+                raise RecordingError(f"{path}: expected the spec metadata's overrides as a "
+                                     f"JSON object, but got {overrides_text[:80]!r}")
             return apply_overrides(spec, overrides) if overrides else spec
     return None
 
@@ -60,9 +74,12 @@ def score_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | Non
     """Score the recording at ``path`` against ``spec``: its run record, and the warnings
     of reading and scoring it.
 
-    The warnings are the reader's (:attr:`bench.recording.Recording.warnings`: a
-    truncated file, a skipped damaged chunk, an unusable attached DBC, ...) and those of
-    the protocol version check (another minor version), in that order.
+    The warnings are the reader's integrity problems
+    (:attr:`bench.recording.Recording.integrity_problems`: a chunk or attachment failing
+    its CRC, a recorded hash that does not match, ...; the score is then ERROR with
+    them), its warnings (:attr:`bench.recording.Recording.warnings`: a truncated file, an
+    unusable attached DBC, ...) and those of the protocol version check (another minor
+    version; not made for a damaged recording), in that order.
     """
     from bench.recording import Recording
     from procedures.protocol_version import check_protocol_version
@@ -70,10 +87,11 @@ def score_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | Non
 
     _check_readable(path)
     with Recording.open(path) as recording:
-        version_warnings = check_protocol_version(recording)
+        damage = tuple(f"damaged: {p}" for p in recording.integrity_problems)
+        version_warnings = () if damage else check_protocol_version(recording)
         scored = score_recording(recording, spec)
         record = RunRecord.from_recording(path, scored, recording=recording)
-        warnings = (*recording.warnings, *version_warnings)
+        warnings = (*damage, *recording.warnings, *version_warnings)
     used = spec_path if spec_path is not None else getattr(spec, "path", "")
     if used:  # the spec it was scored against now, which may not be the run's
         record = replace(record, spec_path=str(used))

@@ -19,6 +19,10 @@ ProtocolVersion and the version the drive reported) is compared with the one thi
 scorer implements (:mod:`procedures.protocol_version`): another major version is
 refused, another minor version is a warning.
 
+A damaged recording (:attr:`bench.recording.reader.Recording.integrity_problems`: a
+CRC, a recorded hash or the summary that does not match) is not scored: the run and
+every measurement are ERROR with the problems as the reason.
+
 Data problems become outcomes, never exceptions: a procedure that did not finish,
 a gap in telemetry, a burst of rejected frames or a drive fault in a measurement's
 span, or a
@@ -361,6 +365,9 @@ def score_recording(recording: Any, spec: Spec) -> ScoredRun:
 
 
 def _score(rec: Any, spec: Spec, path: str) -> ScoredRun:
+    problems = tuple(getattr(rec, "integrity_problems", ()))
+    if problems:  # damaged evidence is never scored
+        return _damaged(rec, spec, path, problems)
     check_protocol_version(rec)  # another major version: refused before anything is decoded
     data = RecordingData.load(rec)
     procedures = score_procedures(data, spec)
@@ -369,3 +376,23 @@ def _score(rec: Any, spec: Spec, path: str) -> ScoredRun:
         reason = "the recording holds no procedure (no procedure_start event)"
     return ScoredRun(procedures=procedures, spec_hash=spec.hash,
                      recording=path, reason=reason)
+
+
+def _damaged(rec: Any, spec: Spec, path: str, problems: Sequence[str]) -> ScoredRun:
+    """ERROR for the run and every measurement of each recorded procedure, with the
+    recording's integrity problems as the reason; nothing is decoded or measured."""
+    reason = f"the recording is damaged: {'; '.join(problems)}"
+    results: list[ProcedureResult] = []
+    for event in rec.events("procedure_start"):
+        name = str(event.fields.get("procedure", ""))
+        start_us = event.drive_time_us
+        try:
+            cls = procedure_class(name)
+            proc = cls(cls.parameters_from(event.fields.get("parameters"), spec))
+        except (UnknownProcedure, ProcedureError):
+            results.append(ProcedureResult(name, (), start_us, None, reason))
+            continue
+        results.append(ProcedureResult(name, _incomplete(proc, spec, reason), start_us, None,
+                                       reason))
+    return ScoredRun(procedures=tuple(results), spec_hash=spec.hash, recording=path,
+                     reason=reason)

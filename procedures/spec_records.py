@@ -196,10 +196,7 @@ class Spec:
     @property
     def hash(self) -> str:
         """sha256 of the file bytes; with overrides, of the bytes plus the overrides."""
-        if not self.overrides:
-            return self.file_hash
-        extra = json.dumps(dict(sorted(self.overrides.items())), sort_keys=True)
-        return hashlib.sha256(f"{self.file_hash}\n{extra}".encode()).hexdigest()
+        return spec_hash(self.file_hash, self.overrides)
 
     @property
     def band_hz(self) -> tuple[float, float]:
@@ -221,6 +218,15 @@ class Spec:
     @property
     def measurements(self) -> tuple[MeasurementSpec, ...]:
         return tuple(m for p in self.procedures for m in p.measurements)
+
+
+def spec_hash(file_hash: str, overrides: Mapping[str, float]) -> str:
+    """The hash of a spec: ``file_hash`` (sha256 of its file's bytes); with overrides, the
+    sha256 of that and the overrides (so a recording's recorded hash can be checked)."""
+    if not overrides:
+        return file_hash
+    extra = json.dumps(dict(sorted(overrides.items())), sort_keys=True)
+    return hashlib.sha256(f"{file_hash}\n{extra}".encode()).hexdigest()
 
 
 def limit_tolerance(limit: Limit, nominal: float = 0.0) -> float:

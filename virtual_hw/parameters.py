@@ -202,8 +202,14 @@ class ActuatorConfig:
     @property
     def parameter_hash(self) -> int:
         """Stable 32-bit hash of every parameter, defect and supervisor setting."""
-        text = json.dumps(self.as_dict(), sort_keys=True, separators=(",", ":"), default=str)
-        return int(hashlib.sha256(text.encode()).hexdigest()[:8], 16)
+        return parameter_hash_of(self.as_dict())
+
+
+def parameter_hash_of(plain: Mapping[str, Any]) -> int:
+    """The 32-bit hash of a plain-data parameter view (:meth:`ActuatorConfig.as_dict`, or
+    the same read back from a recording's ``parameters`` metadata)."""
+    text = json.dumps(plain, sort_keys=True, separators=(",", ":"), default=str)
+    return int(hashlib.sha256(text.encode()).hexdigest()[:8], 16)
 
 
 def nominal_path() -> Path:

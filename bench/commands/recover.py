@@ -21,7 +21,14 @@ def command(broken: Path, output: Path, force: bool) -> None:
     from bench.scored_recording import print_warnings
 
     report = recover(broken, output, force=force)
+    print_warnings([f"damaged: {p}" for p in report.integrity_problems])
     print_warnings(report.warnings)
-    state = "was complete; rewritten" if report.was_complete else "recovered"
+    if report.damaged:  # what was lost is named above; the output says so too
+        state = (f"is damaged ({len(report.integrity_problems)} integrity problem(s), kept in "
+                 f"the output, which scores ERROR); rewrote what is readable")
+    elif report.was_complete:
+        state = "was complete; rewritten"
+    else:
+        state = "recovered"
     click.echo(f"{broken} {state}: {report.messages} messages in {report.chunks} chunks, "
                f"{report.metadata} metadata, {report.attachments} attachments -> {output}")

@@ -28,7 +28,8 @@ def summarize(path: Path, scored: Mapping[str, str] | None = None) -> list[str]:
     with Recording.open(path) as rec:
         lines = [f"recording: {path} ({path.stat().st_size} bytes)"]
         lines.append(f"duration: {rec.duration_s:.3f} s, frames: {rec.frame_count}, "
-                     f"complete: {'no (truncated)' if rec.truncated else 'yes'}")
+                     f"complete: {_completeness(rec)}")
+        lines.extend(f"damaged: {p}" for p in rec.integrity_problems)
         lines.extend(f"warning: {w}" for w in rec.warnings)
         lines.append("identity:")
         lines.extend(_identity(rec))
@@ -55,6 +56,17 @@ def summarize(path: Path, scored: Mapping[str, str] | None = None) -> list[str]:
         if rec.error_frame_count:
             lines.append(f"  error frames from the interface: {rec.error_frame_count}")
     return lines
+
+
+def _completeness(rec: Recording) -> str:
+    """'yes' only for a finished file that passed every integrity check."""
+    states = []
+    if rec.truncated:
+        states.append("truncated")
+    if rec.integrity_problems:
+        states.append(f"damaged, {len(rec.integrity_problems)} integrity problem(s); "
+                      f"a score is ERROR")
+    return f"no ({'; '.join(states)})" if states else "yes"
 
 
 def _identity(rec: Recording) -> list[str]:

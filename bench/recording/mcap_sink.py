@@ -142,12 +142,15 @@ class RecordingSink:
         self._classifier = FrameClassifier(codec)
         self._decoder = BatchDecoder(build_decoders(codec))
         self._file: IO[bytes] = open_recording_file(self.path, claimed=claimed)
+        # the data-section CRC (in DataEnd) covers the records no other CRC does (metadata,
+        # message indexes, chunk headers): the reader checks it
         try:
             self._writer: Writer = FastWriter(self._file, chunk_size=MAX_CHUNK_BYTES,
-                                              compression=COMPRESSION[compression])
+                                              compression=COMPRESSION[compression],
+                                              enable_data_crcs=True)
         except RuntimeError:  # another mcap release: the stock writer, slower but the same bytes
             self._writer = Writer(self._file, chunk_size=MAX_CHUNK_BYTES,
-                                  compression=COMPRESSION[compression])
+                                  compression=COMPRESSION[compression], enable_data_crcs=True)
         self._sequence = 0
         self._chunk_first_log: int | None = None
         self._chunk_opened = 0.0

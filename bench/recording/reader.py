@@ -5,6 +5,14 @@ DBC (vectorised, :meth:`drivers.codec.Codec.decode_rows`); only E2E-valid
 frames (CRC good, counter in order or after a loss) are returned. The file is
 never modified. A truncated or unfinished file is read up to its last complete
 chunk, with a warning in :attr:`Recording.warnings` saying what is missing.
+
+Damage is never read past silently: :attr:`Recording.integrity_problems` lists
+what the scan found (a chunk or attachment failing its CRC, sizes or a summary
+that disagree with the data, bytes after the end) and what the metadata checks
+found (the recorded spec hash and virtual-actuator parameter hash against what
+was attached, :mod:`bench.recording.integrity`). Damaged chunks and attachments
+are not used; scoring a recording with any problem gives ERROR with them as the
+reason (:func:`procedures.scoring.score_recording`).
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ from bench.errors import RecordingError
 from bench.recording import schemas
 from bench.recording.events import Event
 from bench.recording.frame_check import CHECK_CODE, USABLE_CODES, classify_recorded
+from bench.recording.integrity import metadata_problems
 from bench.recording.raw_frames import RawFrames, extract_raw_frames
 from bench.recording.scan import ScanResult, describe_truncation, scan
 from drivers.codec import DRIVE_TIME_SIGNAL, E2E_SIGNALS, Codec, load_database_string
@@ -94,6 +103,7 @@ class Recording:
                 n += 1
             self.metadata[name] = dict(record.metadata)
         self.attachments: dict[str, bytes] = {a.name: bytes(a.data) for a in result.attachments}
+        self.integrity_problems: tuple[str, ...] = self._check_integrity()
         self.codec = self._load_codec()
         self._topics = {cid: ch.topic for cid, ch in result.channels.items()}
         self._check_channels()
@@ -286,12 +296,23 @@ class Recording:
         return place_low_bits(own, ref, time_field.length)
 
     # -- internals ---------------------------------------------------------------
+    def _check_integrity(self) -> tuple[str, ...]:
+        """The scan's problems, then those of the metadata against the attachments."""
+        scan_result = self._scan
+        attachments = [(a.name, bytes(a.data)) for a in scan_result.attachments]
+        return (*scan_result.integrity_problems,
+                *metadata_problems(self.metadata, attachments,
+                                   scan_result.damaged_attachments))
+
     def _load_codec(self) -> Codec:
         dbc_name = next((n for n, a in zip(self.attachments, self._scan.attachments, strict=True)
                          if n.lower().endswith(".dbc") or a.media_type == schemas.DBC_MEDIA_TYPE),
                         None)
         if dbc_name is None:
-            self.warnings.append(f"recording {self.path.name} has no DBC attached; decoding "
+            damaged = [n for n in self._scan.damaged_attachments if n.lower().endswith(".dbc")]
+            what = (f": its attached DBC {damaged[0]!r} is damaged" if damaged
+                    else " has no DBC attached")
+            self.warnings.append(f"recording {self.path.name}{what}; decoding "
                                  f"with the packaged drivers/actuator.dbc")
             return Codec()
         try:

@@ -3,10 +3,16 @@
 Every complete chunk's messages are kept (in their original chunks), with all
 schemas, channels, metadata and attachments read before the cut. The input
 file is only read.
+
+Recovery never launders damage: chunks and attachments that fail their checks are
+not copied, and every integrity problem of the source (the scan's and the
+metadata's, :mod:`bench.recording.integrity`) is written into the ``recovered``
+metadata record, so the recovered file reads as damaged too (a score is ERROR).
 """
 
 from __future__ import annotations
 
+import json
 import struct
 from dataclasses import dataclass
 from pathlib import Path
@@ -16,10 +22,14 @@ from mcap.writer import CompressionType, Writer
 from bench import __version__
 from bench.errors import RecordingError
 from bench.output_files import check_new_output, replacing_output
+from bench.recording.integrity import (
+    RECOVERED_METADATA,
+    RECOVERED_PROBLEMS_KEY,
+    metadata_problems,
+)
 from bench.recording.scan import ScanResult, describe_truncation, scan
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
-RECOVERED_METADATA = "recovered"
 
 
 @dataclass(frozen=True)
@@ -33,6 +43,11 @@ class RecoverReport:
     attachments: int
     dropped_messages: int  # messages whose channel record was lost
     warnings: tuple[str, ...]
+    integrity_problems: tuple[str, ...] = ()  # damage found in the source (kept in target)
+
+    @property
+    def damaged(self) -> bool:
+        return bool(self.integrity_problems)
 
 
 def recover(source: str | Path, target: str | Path, *, force: bool = False) -> RecoverReport:
@@ -46,16 +61,23 @@ def recover(source: str | Path, target: str | Path, *, force: bool = False) -> R
     truncation = describe_truncation(result)
     if truncation is not None:
         notes.append(truncation)
+    first_metadata: dict[str, dict[str, str]] = {}
+    for record in result.metadata:
+        first_metadata.setdefault(record.name, dict(record.metadata))
+    problems = [*result.integrity_problems,
+                *metadata_problems(first_metadata, [(a.name, a.data) for a in result.attachments],
+                                   result.damaged_attachments)]
     with replacing_output(dst, inputs=(src,), force=force) as temp:
-        messages, dropped = _write_recovered(result, src, temp, notes)
+        messages, dropped = _write_recovered(result, src, temp, notes, problems)
     return RecoverReport(source=src, target=dst, was_complete=result.complete,
                          messages=messages, chunks=len(result.chunks),
                          metadata=len(result.metadata), attachments=len(result.attachments),
-                         dropped_messages=dropped, warnings=tuple(notes))
+                         dropped_messages=dropped, warnings=tuple(notes),
+                         integrity_problems=tuple(problems))
 
 
-def _write_recovered(result: ScanResult, src: Path, temp: Path, notes: list[str]
-                     ) -> tuple[int, int]:
+def _write_recovered(result: ScanResult, src: Path, temp: Path, notes: list[str],
+                     problems: list[str]) -> tuple[int, int]:
     """Write the recovered file to ``temp``; returns (messages kept, messages dropped)."""
     try:
         out = open(temp, "wb")  # noqa: SIM115 (closed below)
@@ -63,7 +85,7 @@ def _write_recovered(result: ScanResult, src: Path, temp: Path, notes: list[str]
         raise RecordingError(f"cannot create {temp}: {exc.strerror}") from None
     messages = dropped = 0
     with out:
-        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer = Writer(out, compression=CompressionType.ZSTD, enable_data_crcs=True)
         writer.start(profile="", library=f"actuator-bench {__version__} (recover)")
         schema_ids = {0: 0}
         for sid, schema in sorted(result.schemas.items()):
@@ -93,6 +115,7 @@ def _write_recovered(result: ScanResult, src: Path, temp: Path, notes: list[str]
                                   name=att.name, media_type=att.media_type, data=att.data)
         writer.add_metadata(RECOVERED_METADATA, {
             "source": str(src), "source_bytes": str(result.file_size),
-            "readable_bytes": str(result.good_bytes), "notes": " | ".join(notes)})
+            "readable_bytes": str(result.good_bytes), "notes": " | ".join(notes),
+            RECOVERED_PROBLEMS_KEY: json.dumps(problems) if problems else ""})
         writer.finish()
     return messages, dropped

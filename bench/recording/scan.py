@@ -6,11 +6,21 @@ before the cut. Record bodies are parsed with the mcap library's record
 classes. Inside a chunk, message positions come from the chunk's MessageIndex
 records (read with numpy: the fast path) when they are all present; otherwise
 the chunk's records are walked one by one.
+
+Nothing is trusted blindly (:attr:`ScanResult.integrity_problems`): chunk and
+attachment CRCs, the data-section CRC and the summary CRC are checked where the
+file has them, every chunk's declared sizes and times against what it holds, and
+the summary (footer, indexes, statistics) against the data section
+(:mod:`bench.recording.summary_check`). Sizes are capped before anything is
+allocated: a chunk may declare at most :data:`MAX_CHUNK_BYTES_READ` uncompressed
+bytes and all chunks together at most :data:`MAX_EXPANSION` times the file's size
+(a compression bomb is refused, :class:`RecordingError`, not decompressed).
 """
 
 from __future__ import annotations
 
 import io
+import stat
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -19,14 +29,22 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
-import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Attachment, Channel, Chunk, Metadata, Schema
 
 from bench.errors import RecordingError
+from bench.recording.chunk_data import MAX_CHUNK_BYTES_READ, DamagedChunk, inflate
 
 MAGIC = b"\x89MCAP0\r\n"
+# All chunks together may decompress to at most this many times the file's size (the
+# recorder's chunks compress about 5:1) or MAX_CHUNK_BYTES_READ, whichever is more.
+MAX_EXPANSION = 64
+# The reader holds a recording in memory; a 10-minute soak is about 100 MB.
+MAX_RECORDING_BYTES = 4 * 1024 * 1024 * 1024
+_CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # chunk fields besides compression name and data
+_ATTACHMENT_FIXED = 8 + 8 + 4 + 4 + 8 + 4  # attachment fields besides name, type, data
+_MESSAGE_FIXED = 2 + 4 + 8 + 8
 _REC = struct.Struct("<BQ")
 _U16 = struct.Struct("<H")
 _CHUNK_TIMES = struct.Struct("<QQ")
@@ -60,6 +78,13 @@ class ScanResult:
     lost_span_ns: tuple[int, int] | None = None  # times of a chunk cut by the truncation
     cut_record: str | None = None
     warnings: list[str] = field(default_factory=list)
+    # damage found while reading (a score of this file is ERROR with these reasons)
+    integrity_problems: list[str] = field(default_factory=list)
+    damaged_attachments: list[str] = field(default_factory=list)  # names, not used
+    records: list[tuple[int, int, int]] = field(default_factory=list)  # (opcode, start, end)
+    data_end_at: int | None = None  # where the DataEnd record starts
+    footer_at: int | None = None  # where the Footer record starts
+    inflated_bytes: int = 0  # uncompressed bytes of every chunk so far
 
     @property
     def missing_bytes(self) -> int:
@@ -73,14 +98,7 @@ def _stream(body: bytes | memoryview) -> ReadDataStream:
 def scan(path: str | Path) -> ScanResult:
     """Walk ``path``; raise :class:`RecordingError` if it is not an MCAP file at all."""
     target = Path(path)
-    try:
-        data = target.read_bytes()
-    except FileNotFoundError:
-        raise RecordingError(f"recording not found: {target}") from None
-    except IsADirectoryError:
-        raise RecordingError(f"expected an MCAP file, but got a directory: {target}") from None
-    except OSError as exc:
-        raise RecordingError(f"cannot read recording {target}: {exc.strerror}") from None
+    data = _read_file(target)
     size = len(data)
     if size == 0:
         raise RecordingError(f"expected an MCAP recording, but {target} is empty")
@@ -114,19 +132,32 @@ def scan(path: str | Path) -> ScanResult:
         if pending and opcode != Opcode.MESSAGE_INDEX:
             _add_chunk(result, pending[0], pending[1:])
             pending = []
+        result.records.append((opcode, pos, end))
         try:
             footer_done = _handle(result, opcode, body, loose, loose_offsets, loose_channels,
-                                  view[pos:end], pending)
+                                  view[pos:end], pending, pos)
+        except RecordingError:
+            raise
         except Exception as exc:  # a corrupt record body: keep what was read so far
-            result.warnings.append(
-                f"corrupt {_opcode_name(opcode)} record at byte {pos}: {exc}; reading stops there")
+            result.integrity_problems.append(
+                f"corrupt {_opcode_name(opcode)} record at byte {pos} ({exc or type(exc).__name__})"
+                f"; reading stops there")
             break
+        if opcode == Opcode.DATA_END:
+            result.data_end_at = pos
+            _check_data_crc(result, data, pos, body)
         pos = end
         result.good_bytes = pos
         if footer_done:
+            result.footer_at = pos - _REC.size - len(body)
             if data[pos: pos + len(MAGIC)] == MAGIC:
                 result.good_bytes = pos + len(MAGIC)
                 result.complete = True
+                if size > result.good_bytes:
+                    result.integrity_problems.append(
+                        f"{size - result.good_bytes} byte(s) follow the end of the recording "
+                        f"(its closing magic at byte {pos}): the file was changed after it "
+                        f"was written")
             else:
                 result.cut_record = "closing magic"
             break
@@ -134,15 +165,63 @@ def scan(path: str | Path) -> ScanResult:
         _add_chunk(result, pending[0], pending[1:])
     if loose_offsets:
         result.chunks.append(_loose_chunk(bytes(loose), loose_offsets, loose_channels))
+    if result.complete:
+        from bench.recording.summary_check import check_summary
+
+        result.integrity_problems.extend(check_summary(result, data))
     return result
+
+
+def _read_file(target: Path) -> bytes:
+    """The bytes of a regular file of at most :data:`MAX_RECORDING_BYTES`."""
+    try:
+        info = target.stat()
+        if stat.S_ISREG(info.st_mode) and info.st_size <= MAX_RECORDING_BYTES:
+            with target.open("rb") as f:
+                data = f.read(MAX_RECORDING_BYTES + 1)
+    except FileNotFoundError:
+        raise RecordingError(f"recording not found: {target}") from None
+    except IsADirectoryError:
+        raise RecordingError(f"expected an MCAP file, but got a directory: {target}") from None
+    except OSError as exc:
+        raise RecordingError(f"cannot read recording {target}: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise RecordingError(f"expected an MCAP file, but got a directory: {target}")
+    if not stat.S_ISREG(info.st_mode):
+        raise RecordingError(f"expected an MCAP file, but {target} is not a regular file "
+                             f"(a device, pipe or socket)")
+    if info.st_size > MAX_RECORDING_BYTES or len(data) > MAX_RECORDING_BYTES:
+        raise RecordingError(
+            f"expected a recording of at most {MAX_RECORDING_BYTES >> 30} GiB (it is read "
+            f"into memory), but {target} has {max(info.st_size, len(data))} bytes")
+    return data
+
+
+def _check_data_crc(result: ScanResult, data: bytes, at: int, body: memoryview) -> None:
+    """The DataEnd record's CRC of everything before it (0: the writer computed none)."""
+    if len(body) < 4:
+        return
+    expected = int.from_bytes(body[:4], "little")
+    if expected == 0:
+        return
+    actual = zlib.crc32(memoryview(data)[:at])
+    if actual != expected:
+        result.integrity_problems.append(
+            f"the data section fails its CRC (expected {expected:08x}, but its bytes give "
+            f"{actual:08x}): the file was changed after it was written")
 
 
 def _handle(result: ScanResult, opcode: int, body: memoryview, loose: bytearray,
             loose_offsets: list[int], loose_channels: list[int], record: memoryview,
-            pending: list[Any]) -> bool:
+            pending: list[Any], at: int) -> bool:
     if opcode == Opcode.CHUNK:
         if not result.data_end:
-            pending.append(Chunk.read(_stream(body)))
+            chunk = Chunk.read(_stream(body))
+            spans = _CHUNK_FIXED + len(chunk.compression.encode()) + len(chunk.data)
+            if spans != len(body):
+                raise ValueError(f"its fields span {spans} bytes, but the record has "
+                                 f"{len(body)}")
+            pending.append(chunk)
     elif opcode == Opcode.MESSAGE_INDEX:
         if pending:
             pending.append(bytes(body))
@@ -153,6 +232,8 @@ def _handle(result: ScanResult, opcode: int, body: memoryview, loose: bytearray,
         channel = Channel.read(_stream(body))
         result.channels.setdefault(channel.id, channel)
     elif opcode == Opcode.MESSAGE:
+        if len(body) < _MESSAGE_FIXED:
+            raise ValueError(f"expected at least {_MESSAGE_FIXED} bytes, but got {len(body)}")
         if not result.data_end:
             loose_offsets.append(len(loose))
             loose_channels.append(_U16.unpack_from(body, 0)[0])
@@ -162,7 +243,13 @@ def _handle(result: ScanResult, opcode: int, body: memoryview, loose: bytearray,
             result.metadata.append(Metadata.read(_stream(body)))
     elif opcode == Opcode.ATTACHMENT:
         if not result.data_end:
-            result.attachments.append(Attachment.read(_stream(body)))
+            attachment = Attachment.read(_stream(body))
+            problem = _attachment_problem(attachment, body, at)
+            if problem is None:
+                result.attachments.append(attachment)
+            else:
+                result.integrity_problems.append(problem)
+                result.damaged_attachments.append(attachment.name)
     elif opcode == Opcode.DATA_END:
         result.data_end = True
     elif opcode == Opcode.FOOTER:
@@ -170,29 +257,73 @@ def _handle(result: ScanResult, opcode: int, body: memoryview, loose: bytearray,
     return False
 
 
+def _attachment_problem(attachment: Attachment, body: memoryview, at: int) -> str | None:
+    """Why the attachment record at byte ``at`` cannot be trusted, or None.
+
+    The mcap library's ``Attachment.read`` skips the CRC; it is checked here (0: the
+    writer computed none), and so is that the fields fill the record exactly.
+    """
+    name = attachment.name
+    spans = (_ATTACHMENT_FIXED + len(name.encode()) + len(attachment.media_type.encode())
+             + len(attachment.data))
+    if spans != len(body):
+        return (f"attachment {name!r} at byte {at} is damaged: expected its fields to fill "
+                f"its {len(body)}-byte record, but they span {spans} bytes; not used")
+    expected = int.from_bytes(body[-4:], "little")
+    if expected == 0:
+        return None
+    actual = zlib.crc32(body[:-4])
+    if actual != expected:
+        return (f"attachment {name!r} fails its CRC (expected {expected:08x}, but its bytes "
+                f"give {actual:08x}): it is damaged and not used")
+    return None
+
+
 def _add_chunk(result: ScanResult, chunk: Chunk, indexes: list[bytes]) -> None:
     where = f"chunk at +{_rel(result, chunk.message_start_time)}"
-    if chunk.compression == "zstd":
-        try:
-            raw = zstandard.ZstdDecompressor().decompress(
-                chunk.data, max_output_size=max(chunk.uncompressed_size, 1))
-        except zstandard.ZstdError as exc:
-            result.warnings.append(f"skipped {where}: cannot decompress ({exc})")
-            return
-    elif chunk.compression == "":
-        raw = bytes(chunk.data)
-    else:
-        result.warnings.append(f"skipped {where}: unsupported compression {chunk.compression!r}")
+    raw = _inflate(result, chunk, where)
+    if raw is None:
         return
     if chunk.uncompressed_crc != 0 and zlib.crc32(raw) != chunk.uncompressed_crc:
-        result.warnings.append(f"skipped {where}: CRC mismatch (corrupt data)")
+        result.integrity_problems.append(f"skipped {where}: CRC mismatch (corrupt data)")
         return
-    buffer = np.frombuffer(raw + bytes(64), dtype=np.uint8)
-    found = _from_indexes(result, raw, buffer, indexes) if indexes else None
-    offsets, channels = found if found is not None else _walk_chunk(result, raw, 0, len(raw))
+    try:
+        buffer = np.frombuffer(raw + bytes(64), dtype=np.uint8)
+        found = _from_indexes(result, raw, buffer, indexes) if indexes else None
+        offsets, channels = found if found is not None else _walk_chunk(result, raw, 0,
+                                                                        len(raw))
+    except Exception as exc:  # a record inside the chunk the library cannot parse
+        result.integrity_problems.append(f"skipped {where}: a record in it is corrupt ({exc})")
+        return
+    start_ns, end_ns = chunk.message_start_time, chunk.message_end_time
+    if offsets.size:
+        logs = gather_u64(buffer, offsets + 15)
+        low, high = int(logs.min()), int(logs.max())
+        if (low, high) != (start_ns, end_ns):
+            result.integrity_problems.append(
+                f"{where}: expected its messages between its declared log times {start_ns} "
+                f"and {end_ns} ns, but they span {low}..{high} ns (its header is damaged)")
+            start_ns, end_ns = low, high
     result.chunks.append(ChunkMessages(buffer=buffer, offsets=offsets, channels=channels,
-                                       start_ns=chunk.message_start_time,
-                                       end_ns=chunk.message_end_time, raw=raw))
+                                       start_ns=start_ns, end_ns=end_ns, raw=raw))
+
+
+def _inflate(result: ScanResult, chunk: Chunk, where: str) -> bytes | None:
+    """The chunk's records (bounded decompression); None, with the problem, if damaged."""
+    budget = max(MAX_CHUNK_BYTES_READ, MAX_EXPANSION * result.file_size)
+    declared = chunk.uncompressed_size
+    if declared <= MAX_CHUNK_BYTES_READ and result.inflated_bytes + declared > budget:
+        raise RecordingError(
+            f"recording {result.path.name}: expected its chunks to decompress to at most "
+            f"{MAX_EXPANSION} times its {result.file_size} bytes, but they declare "
+            f"{result.inflated_bytes + declared} bytes (a compression bomb?)")
+    try:
+        raw = inflate(chunk, where=f"{result.path.name}: the {where}")
+    except DamagedChunk as exc:
+        result.integrity_problems.append(f"skipped {where}: {exc}")
+        return None
+    result.inflated_bytes += declared
+    return raw
 
 
 def _from_indexes(result: ScanResult, raw: bytes, buffer: npt.NDArray[np.uint8],
@@ -203,7 +334,7 @@ def _from_indexes(result: ScanResult, raw: bytes, buffer: npt.NDArray[np.uint8],
     The stretches between indexed messages (channel and schema records, and any
     message an incomplete index missed) are walked record by record.
     """
-    off_parts, ch_parts = [], []
+    off_parts, ch_parts, log_parts = [], [], []
     for body in indexes:
         if len(body) < 6:
             return None
@@ -214,14 +345,16 @@ def _from_indexes(result: ScanResult, raw: bytes, buffer: npt.NDArray[np.uint8],
         if pairs.size == 0:
             continue
         off_parts.append(pairs[1::2].astype(np.int64))
+        log_parts.append(pairs[0::2])
         ch_parts.append(np.full(pairs.size // 2, channel_id, dtype=np.int64))
     if not off_parts:
         return None
     offsets = np.concatenate(off_parts)
     channels = np.concatenate(ch_parts)
+    logs = np.concatenate(log_parts)
     if len(off_parts) > 1:
         order = np.argsort(offsets, kind="stable")
-        offsets, channels = offsets[order], channels[order]
+        offsets, channels, logs = offsets[order], channels[order], logs[order]
     size = len(raw)
     if offsets[0] < 0 or offsets[-1] + 9 > size or np.any(offsets[1:] <= offsets[:-1]):
         return None
@@ -229,8 +362,16 @@ def _from_indexes(result: ScanResult, raw: bytes, buffer: npt.NDArray[np.uint8],
         return None
     if np.any(gather_u32(buffer, offsets + 5) != 0):
         return None  # a record longer than 4 GiB: not from an index that fits this chunk
-    ends = offsets + 9 + gather_u32(buffer, offsets + 1).astype(np.int64)
-    if ends[-1] > size or np.any(ends[:-1] > offsets[1:]):
+    lengths = gather_u32(buffer, offsets + 1).astype(np.int64)
+    ends = offsets + 9 + lengths
+    if ends[-1] > size or np.any(ends[:-1] > offsets[1:]) or np.any(lengths < _MESSAGE_FIXED):
+        return None
+    # each entry names the channel and log time of the message it points at
+    found_channels = buffer[offsets + 9].astype(np.int64) | (buffer[offsets + 10].astype(
+        np.int64) << 8)
+    if np.any(found_channels != channels) or np.any(gather_u64(buffer, offsets + 15) != logs):
+        result.warnings.append("a chunk's message index does not match its messages; "
+                               "the chunk was read record by record")
         return None
     gap_starts = np.concatenate(([0], ends))
     gap_stops = np.concatenate((offsets, [size]))
@@ -261,9 +402,10 @@ def _walk_chunk(result: ScanResult, raw: bytes, pos: int, size: int
         opcode, length = unpack(raw, pos)
         end = pos + _REC.size + length
         if end > size:
-            result.warnings.append("a chunk ends inside a record; its tail is ignored")
-            break
+            raise ValueError(f"it ends inside a record (at byte {pos} of {size})")
         if opcode == message:
+            if length < _MESSAGE_FIXED:
+                raise ValueError(f"a message record of {length} bytes at byte {pos}")
             offsets.append(pos)
             channels.append(raw[pos + 9] | (raw[pos + 10] << 8))
         elif opcode == Opcode.SCHEMA:

@@ -333,12 +333,12 @@ def test_score_and_report_print_the_readers_warnings_before_the_table(
         args = [command, str(path)] + (["-o", str(tmp_path)] if command == "report" else [])
         result = CliRunner().invoke(cli, args)
         assert "Traceback" not in result.output
-        with Recording.open(path) as rec:
-            readers = list(rec.warnings)
+        with Recording.open(path) as rec:  # damage first, as "damaged: ...", then warnings
+            readers = [f"damaged: {p}" for p in rec.integrity_problems] + list(rec.warnings)
         assert readers, name
         lines = result.stderr.splitlines()
         printed = [li for li in lines if li.startswith("warning: ")]
-        for text in readers:  # each of the reader's warnings, as one line
+        for text in readers:  # each of the reader's problems and warnings, as one line
             assert f"warning: {text}" in printed, (text, result.stderr)
         assert any(expected in li for li in printed), printed
         if command == "score":  # on stderr, and the table still on stdout
