@@ -30,16 +30,15 @@ RECOVERED_PROBLEMS_KEY = "integrity_problems"
 
 
 def metadata_problems(metadata: Mapping[str, Mapping[str, str]],
-                      attachments: Sequence[tuple[str, bytes]],
-                      damaged_attachments: Sequence[str]) -> list[str]:
+                      attachments: Sequence[tuple[str, bytes]]) -> list[str]:
     """The integrity problems of the recorded metadata (empty: consistent).
 
-    ``attachments`` are the readable ones as (name, data) in file order;
-    ``damaged_attachments`` the names of those that failed their checks.
+    ``attachments`` are the readable ones (those that passed their CRC) as (name, data)
+    in file order; a spec hash recorded without a spec attachment cannot be checked.
     """
     problems = [f"{n} attachments are named {name!r}: expected each name once"
                 for name, n in Counter(name for name, _ in attachments).items() if n > 1]
-    problems += _spec_problems(metadata.get(SPEC_METADATA), attachments, damaged_attachments)
+    problems += _spec_problems(metadata.get(SPEC_METADATA), attachments)
     problems += _parameter_problems(metadata.get(VIRTUAL_METADATA))
     for name, record in metadata.items():  # "recovered", "recovered#2" (recovered twice)
         if name.split("#")[0] == RECOVERED_METADATA:
@@ -59,17 +58,14 @@ def _recovered_problems(text: str) -> list[str]:
     return [f"recovered from a damaged recording: {item}" for item in listed]
 
 
-def _spec_problems(record: Mapping[str, str] | None, attachments: Sequence[tuple[str, bytes]],
-                   damaged: Sequence[str]) -> list[str]:
+def _spec_problems(record: Mapping[str, str] | None,
+                   attachments: Sequence[tuple[str, bytes]]) -> list[str]:
     recorded = (record or {}).get("hash", "")
     if not recorded:
         return []
     specs = [(n, d) for n, d in attachments if n.startswith(SPEC_ATTACHMENT_PREFIX)]
-    if not specs:
-        if any(n.startswith(SPEC_ATTACHMENT_PREFIX) for n in damaged):
-            return []  # already a problem of its own
-        return [f"the spec metadata records hash {recorded[:12]}..., but the recording has "
-                f"no readable {SPEC_ATTACHMENT_PREFIX}* attachment to check it against"]
+    if not specs:  # nothing to check against (a damaged one is a problem of its own; the
+        return []  # pytest plugin records the hash of the spec without attaching it)
     overrides = _overrides((record or {}).get("overrides", ""))
     if overrides is None:
         return [f"the spec metadata's overrides are not a JSON object of numbers: "

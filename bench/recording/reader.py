@@ -300,9 +300,7 @@ class Recording:
         """The scan's problems, then those of the metadata against the attachments."""
         scan_result = self._scan
         attachments = [(a.name, bytes(a.data)) for a in scan_result.attachments]
-        return (*scan_result.integrity_problems,
-                *metadata_problems(self.metadata, attachments,
-                                   scan_result.damaged_attachments))
+        return (*scan_result.integrity_problems, *metadata_problems(self.metadata, attachments))
 
     def _load_codec(self) -> Codec:
         dbc_name = next((n for n, a in zip(self.attachments, self._scan.attachments, strict=True)

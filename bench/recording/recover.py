@@ -65,8 +65,7 @@ def recover(source: str | Path, target: str | Path, *, force: bool = False) -> R
     for record in result.metadata:
         first_metadata.setdefault(record.name, dict(record.metadata))
     problems = [*result.integrity_problems,
-                *metadata_problems(first_metadata, [(a.name, a.data) for a in result.attachments],
-                                   result.damaged_attachments)]
+                *metadata_problems(first_metadata, [(a.name, a.data) for a in result.attachments])]
     with replacing_output(dst, inputs=(src,), force=force) as temp:
         messages, dropped = _write_recovered(result, src, temp, notes, problems)
     return RecoverReport(source=src, target=dst, was_complete=result.complete,
