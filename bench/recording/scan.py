@@ -38,8 +38,9 @@ from bench.recording.chunk_data import MAX_CHUNK_BYTES_READ, DamagedChunk, infla
 
 MAGIC = b"\x89MCAP0\r\n"
 # All chunks together may decompress to at most this many times the file's size (the
-# recorder's chunks compress about 5:1) or MAX_CHUNK_BYTES_READ, whichever is more.
+# recorder's chunks compress about 5:1) or EXPANSION_FLOOR_BYTES, whichever is more.
 MAX_EXPANSION = 64
+EXPANSION_FLOOR_BYTES = MAX_CHUNK_BYTES_READ  # a small file may still hold one full chunk
 # The reader holds a recording in memory; a 10-minute soak is about 100 MB.
 MAX_RECORDING_BYTES = 4 * 1024 * 1024 * 1024
 _CHUNK_FIXED = 8 + 8 + 8 + 4 + 4 + 8  # chunk fields besides compression name and data
@@ -174,6 +175,7 @@ def scan(path: str | Path) -> ScanResult:
 
 def _read_file(target: Path) -> bytes:
     """The bytes of a regular file of at most :data:`MAX_RECORDING_BYTES`."""
+    data = b""
     try:
         info = target.stat()
         if stat.S_ISREG(info.st_mode) and info.st_size <= MAX_RECORDING_BYTES:
@@ -192,8 +194,8 @@ def _read_file(target: Path) -> bytes:
                              f"(a device, pipe or socket)")
     if info.st_size > MAX_RECORDING_BYTES or len(data) > MAX_RECORDING_BYTES:
         raise RecordingError(
-            f"expected a recording of at most {MAX_RECORDING_BYTES >> 30} GiB (it is read "
-            f"into memory), but {target} has {max(info.st_size, len(data))} bytes")
+            f"expected a recording of at most {MAX_RECORDING_BYTES} bytes (it is read into "
+            f"memory), but {target} has {max(info.st_size, len(data))} bytes")
     return data
 
 
@@ -310,7 +312,7 @@ def _add_chunk(result: ScanResult, chunk: Chunk, indexes: list[bytes]) -> None:
 
 def _inflate(result: ScanResult, chunk: Chunk, where: str) -> bytes | None:
     """The chunk's records (bounded decompression); None, with the problem, if damaged."""
-    budget = max(MAX_CHUNK_BYTES_READ, MAX_EXPANSION * result.file_size)
+    budget = max(EXPANSION_FLOOR_BYTES, MAX_EXPANSION * result.file_size)
     declared = chunk.uncompressed_size
     if declared <= MAX_CHUNK_BYTES_READ and result.inflated_bytes + declared > budget:
         raise RecordingError(

@@ -28,6 +28,7 @@ from rel_support import sha256
 
 from bench.cli import cli
 from bench.exit_codes import ExitCode
+from bench.recording import scan as scan_module
 from bench.recording.reader import Recording
 
 
@@ -190,6 +191,24 @@ def test_a_zstd_bomb_is_refused_or_skipped_with_bounded_memory(
         assert code == ExitCode.ERROR
         assert f"expected {1 << 20} bytes uncompressed (as it declares), but it holds more" \
                in err
+
+
+def test_chunks_beyond_the_expansion_cap_or_a_file_beyond_the_size_cap_are_refused(
+        base_recordings: dict[str, Path], monkeypatch: pytest.MonkeyPatch) -> None:
+    """The caps, lowered so a real recording (chunks compressed about 5:1) exceeds them."""
+    path = base_recordings["pass"]
+    size = path.stat().st_size
+    monkeypatch.setattr(scan_module, "MAX_EXPANSION", 1)
+    monkeypatch.setattr(scan_module, "EXPANSION_FLOOR_BYTES", 1000)
+    code, out, err = invoke("score", str(path))
+    assert code == ExitCode.USAGE, out
+    assert f"expected its chunks to decompress to at most 1 times its {size} bytes, but " \
+           f"they declare " in err and "(a compression bomb?)" in err
+    monkeypatch.setattr(scan_module, "MAX_RECORDING_BYTES", size - 1)
+    code, out, err = invoke("inspect", str(path))
+    assert code == ExitCode.USAGE
+    assert err.strip() == f"error: expected a recording of at most {size - 1} bytes (it is " \
+                          f"read into memory), but {path} has {size} bytes"
 
 
 def test_a_device_is_refused_in_one_line() -> None:
