@@ -169,7 +169,10 @@ def scan(path: str | Path) -> ScanResult:
     if result.complete:
         from bench.recording.summary_check import check_summary
 
-        result.integrity_problems.extend(check_summary(result, data))
+        try:
+            result.integrity_problems.extend(check_summary(result, data))
+        except Exception as exc:  # a summary the library cannot parse at all
+            result.integrity_problems.append(f"the summary is unreadable ({exc!r})")
     return result
 
 

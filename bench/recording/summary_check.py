@@ -35,6 +35,7 @@ if TYPE_CHECKING:
     from bench.recording.scan import ScanResult
 
 _REC_HEAD = 9  # opcode u8 + length u64
+_FOOTER_BODY = 8 + 8 + 4  # summary start, summary offset start, summary CRC
 _FOOTER_CRC_SPAN = _REC_HEAD + 8 + 8  # the footer bytes its summary CRC covers
 _CHUNK_TIMES = struct.Struct("<QQ")
 _READERS: dict[int, Any] = {
@@ -49,6 +50,9 @@ def check_summary(result: ScanResult, data: bytes) -> list[str]:
     footer_at = result.footer_at
     if footer_at is None:
         return []
+    footer_length = int.from_bytes(data[footer_at + 1: footer_at + _REC_HEAD], "little")
+    if footer_length != _FOOTER_BODY:
+        return [f"expected a footer record of {_FOOTER_BODY} bytes, but it has {footer_length}"]
     footer = Footer.read(_stream(data[footer_at + _REC_HEAD: footer_at + _REC_HEAD + 20]))
     data_end = next(((start, end) for op, start, end in result.records
                      if op == Opcode.DATA_END), None)

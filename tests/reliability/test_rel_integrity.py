@@ -342,3 +342,13 @@ def test_a_chunk_header_time_that_disagrees_with_its_messages_is_damage(
     damaged[chunk.body: chunk.body + 8] = struct.pack("<Q", start - 10**9)
     code, record, _ = score(write(tmp_path, "times", dmg.without_data_crc(bytes(damaged))))
     assert_damaged(code, record, "expected its messages between its declared log times")
+
+
+def test_a_footer_of_the_wrong_length_is_damage(base_recordings: dict[str, Path],
+                                                tmp_path: Path) -> None:
+    """A footer record of 0 bytes right before the closing magic (the reader once raised)."""
+    blob = base_recordings["pass"].read_bytes()
+    (footer,) = dmg.of_kind(blob, dmg.FOOTER)
+    damaged = blob[: footer.start] + bytes([dmg.FOOTER]) + bytes(8) + blob[footer.end:]
+    code, record, _ = score(write(tmp_path, "footer", damaged))
+    assert_damaged(code, record, "expected a footer record of 20 bytes, but it has 0")
