@@ -2,8 +2,9 @@
 
 Output files are written by :mod:`bench.output_files` (never over the recording itself,
 an existing file only with ``force``, through a temporary file renamed when complete).
-Each export returns what it wrote and what it could not: the reader's warnings (a
-truncated file, a skipped damaged chunk) and how many frames are missing from the output,
+Each export returns what it wrote and what it could not: the reader's integrity problems
+(``damaged: ...``: a skipped damaged chunk, ...) and warnings (a truncated file) and how
+many frames are missing from the output,
 so a damaged recording is never exported in silence.
 """
 
@@ -93,7 +94,7 @@ def export_csv(path: Path, directory: Path, *, force: bool = False) -> ExportRep
                 out.writerows(zip(*cols, strict=True))
             written.append(target)
         read = rec.frame_count
-        warnings = tuple(rec.warnings)
+        warnings = (*(f"damaged: {p}" for p in rec.integrity_problems), *rec.warnings)
     stated = summary_frame_count(path)
     return ExportReport(files=tuple(written), frames_written=read, frames_read=read,
                         frames_in_file=stated,
@@ -127,7 +128,7 @@ def export_frames(path: Path, target: Path, fmt: str, *, force: bool = False) ->
         finally:
             writer.stop()
         read = rec.frame_count
-        warnings = tuple(rec.warnings)
+        warnings = (*(f"damaged: {p}" for p in rec.integrity_problems), *rec.warnings)
     stated = summary_frame_count(path)
     unread = max(stated - read, 0) if stated is not None else 0
     return ExportReport(files=(target,), frames_written=count, frames_read=read,

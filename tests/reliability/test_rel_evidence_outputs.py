@@ -192,7 +192,7 @@ def test_export_of_a_damaged_recording_warns_and_counts_what_it_skipped(
     code, out, err = cli_run("export", str(bad), "--format", "asc", "-o",
                              str(tmp_path / "flip.asc"))
     assert code == 0, err
-    assert "warning: skipped chunk" in err or "warning: corrupt" in err, err
+    assert "warning: damaged: skipped chunk" in err or "warning: damaged: corrupt" in err, err
     written = int(out.split()[1])
     print(f"\ntruncated in its first chunk: exported {cut_written} of {total} frames; one bit "
           f"flipped: {written} of {total}; stderr: {err.strip()}")
