@@ -116,6 +116,7 @@ def _check_cut(full: bytes, cut: int, tmp: Path, total_frames: int, recover_too:
     assert broken.read_bytes() == full[:cut]  # never modified
     if recover_too:
         fixed = tmp / f"fixed{cut}.mcap"
+        fixed.unlink(missing_ok=True)  # hypothesis may draw a cut twice; recover never overwrites
         recover(broken, fixed)
         with Recording.open(fixed) as rec2:
             assert not rec2.truncated
