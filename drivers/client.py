@@ -5,9 +5,10 @@ down). :meth:`DriveClient.start` starts a ``can.Notifier`` that feeds every
 received frame to the receive side (:mod:`drivers.receive_side`: listeners, E2E
 checks, telemetry batches, status and acknowledgements), and the
 heartbeat as a python-can cyclic task whose modifier rewrites counter and CRC
-each period. Listeners added with :meth:`DriveClient.add_listener` see every
-frame in both directions (sent frames with ``is_rx=False``): the recorder is
-one of them.
+each period (python-can's thread-based task, built with this client's send lock so
+the heartbeat and the commands never call ``bus.send`` at once). Listeners added
+with :meth:`DriveClient.add_listener` see every frame in both directions (sent
+frames with ``is_rx=False``): the recorder is one of them.
 
 Time (DESIGN.md): procedures wait with :meth:`DriveClient.advance_until` in
 drive time. With ``clock="lockstep"`` that grants time slices (TimeGrant) and
@@ -32,6 +33,7 @@ from types import TracebackType
 from typing import Literal
 
 import can
+from can.broadcastmanager import ThreadBasedCyclicSendTask
 
 from drivers.codec import Codec, Transmitter
 from drivers.drive_records import (
@@ -102,15 +104,15 @@ class DriveClient:
         progress: ProgressHook | None = None,
     ) -> None:
         if clock not in CLOCK_MODES:
-            raise CommandInvalid(f"clock: expected one of {', '.join(CLOCK_MODES)}, "
-                                 f"but got {clock!r}")
+            raise CommandInvalid("clock", clock, f"one of {', '.join(CLOCK_MODES)}",
+                                 given=repr(clock))
         for name, value in (("heartbeat_period_s", heartbeat_period_s),
                             ("ack_timeout_s", ack_timeout_s),
                             ("telemetry_timeout_s", telemetry_timeout_s),
                             ("lockstep_backstop_s", lockstep_backstop_s),
                             ("grant_step_us", grant_step_us)):
             if not value > 0:
-                raise CommandInvalid(f"{name}: expected a value > 0, but got {value}")
+                raise CommandInvalid(name, value, "a value > 0")
         self.bus = bus
         self.clock: ClockMode = clock
         self.limits = limits
@@ -125,9 +127,11 @@ class DriveClient:
         self._rx = ReceiveSide(self.codec, clock, history_s)
         self._cond = self._rx.cond  # guards the receive side's state and the commands below
         self._tx_lock = threading.Lock()
-        self._own_send_lock = threading.Lock()
+        # every bus.send of this client, the heartbeat's included: python-can buses are not
+        # thread-safe in general
+        self._send_lock = threading.Lock()
         self._notifier: can.Notifier | None = None
-        self._heartbeat_task: can.broadcastmanager.CyclicSendTaskABC | None = None
+        self._heartbeat_task: ThreadBasedCyclicSendTask | None = None
         self._heartbeat_counter = 0
         self._bench_state = BenchState.IDLE
         self._started = False
@@ -158,10 +162,12 @@ class DriveClient:
             arbitration_id=self.codec.frame_id("Heartbeat"), is_extended_id=False,
             data=self.codec.encode("Heartbeat", {"BenchState": int(self._bench_state)}, 0),
         )
-        self._heartbeat_task = self.bus.send_periodic(
-            first, self.heartbeat_period_s, modifier_callback=self._heartbeat_modifier)
-        if hasattr(self._heartbeat_task, "on_error"):  # python-can's thread-based task
-            self._heartbeat_task.on_error = self._on_heartbeat_error
+        # With a modifier_callback every interface's send_periodic falls back to this
+        # thread-based task anyway (socketcan's with a warning); built here it sends under
+        # the client's own send lock (python-can's public task API, no private bus lock).
+        self._heartbeat_task = ThreadBasedCyclicSendTask(
+            self.bus, self._send_lock, first, self.heartbeat_period_s,
+            on_error=self._on_heartbeat_error, modifier_callback=self._heartbeat_modifier)
         return self
 
     def _on_heartbeat_error(self, exc: Exception) -> bool:
@@ -178,8 +184,8 @@ class DriveClient:
         task, self._heartbeat_task = self._heartbeat_task, None
         if task is not None:
             task.stop()
-            thread = getattr(task, "thread", None)
-            if isinstance(thread, threading.Thread) and thread is not threading.current_thread():
+            thread = task.thread
+            if thread is not None and thread is not threading.current_thread():
                 thread.join(timeout=2.0)
         notifier, self._notifier = self._notifier, None
         if notifier is not None:
@@ -217,9 +223,8 @@ class DriveClient:
                               "or use it as a context manager")
         with self._tx_lock:
             msg = self._transmitter.message(name, signals)
-        lock = getattr(self.bus, "_lock_send_periodic", None) or self._own_send_lock
         try:
-            with lock:  # the cyclic heartbeat sends under the same lock
+            with self._send_lock:  # the cyclic heartbeat sends under the same lock
                 self.bus.send(msg)
         except (can.CanError, OSError) as exc:
             raise BusError(f"cannot send {name} on the CAN bus: {exc}") from exc
@@ -335,8 +340,8 @@ class DriveClient:
             chosen = Strategy(strategy)
         except ValueError:
             valid = ", ".join(f"{s.label} ({int(s)})" for s in Strategy)
-            raise CommandInvalid(f"strategy: expected one of {valid}, "
-                                 f"but got {strategy!r}") from None
+            raise CommandInvalid("strategy", strategy, f"one of {valid}",
+                                 given=repr(strategy)) from None
         return self._control(ControlRequest.SELECT_STRATEGY, chosen)
 
     def command_force(self, amplitude_n: float, frequency_hz: float, phase_deg: float) -> int:

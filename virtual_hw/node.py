@@ -399,10 +399,8 @@ class VirtualActuatorNode:
     def _send_frames(self, frames: list[tuple[int, bytearray]], names: list[str]) -> None:
         """Send ``frames`` (index into ``names``, data), in order; count what was sent."""
         ids = [self._frame_ids[name] for name in names]
-        message = can.Message
-        # positional: (timestamp, arbitration_id, is_extended_id, is_remote_frame,
-        # is_error_frame, channel, dlc, data, is_fd, is_rx) -- the cheapest way to build one
-        msgs = [message(0.0, ids[which], False, False, False, None, len(data), data, False, False)
+        msgs = [can.Message(arbitration_id=ids[which], is_extended_id=False, dlc=len(data),
+                            data=data, is_rx=False)
                 for which, data in frames]
         counts = [0] * len(names)
         if isinstance(self.bus, BatchSendingBus):  # the in-process bus
