@@ -255,15 +255,13 @@ def check_planned_commands(procedures: Sequence[Any], limits: CommandLimits,
             try:
                 limits.check(*command.values)
             except CommandInvalid as exc:
-                text = str(exc)
-                quantity, _, rest = text.partition(": ")
-                source = command.sources.get(quantity)
+                source = command.sources.get(exc.quantity)
                 parameter = (f"parameter {source}" if source is not None
-                             else f"the {quantity} it sets")
+                             else f"the {exc.quantity} it sets")
                 raise UsageError(
-                    f"procedure {procedure.name}: {parameter} (the {quantity} of its "
+                    f"procedure {procedure.name}: {parameter} (the {exc.quantity} of its "
                     f"{command.purpose} command, checked against {limits_source}): "
-                    f"{rest or text}") from None
+                    f"expected {exc.limit}, but got {exc.given}") from None
 
 
 def recording_name(started: datetime, dut: str, strategy: Strategy, index: int) -> str:

@@ -2,8 +2,8 @@
 
 Sub-commands live in :mod:`bench.commands`, one module each, loaded lazily so
 ``bench --help`` stays instant. Errors of the project's packages become one
-line on stderr and an exit code (:class:`bench.exit_codes.ExitCode`); use
-``--debug`` for the traceback.
+line on stderr and an exit code (:class:`drivers.cli_errors.ErrorReportingGroup`,
+:class:`bench.exit_codes.ExitCode`); use ``--debug`` for the traceback.
 """
 
 from __future__ import annotations
@@ -11,66 +11,22 @@ from __future__ import annotations
 import importlib
 import pkgutil
 import sys
-from typing import Any
 
 import click
 
 from bench import __version__
-from bench.exit_codes import ExitCode
 from bench.safe_text import printable, without_traceback
+from drivers.cli_errors import ErrorReportingGroup
 
 _COMMANDS_PACKAGE = "bench.commands"
 
 
-def project_errors() -> tuple[type[BaseException], ...]:
-    """The error roots of the project's packages."""
-    from bench.errors import BenchError
-    from drivers.errors import DriverError
-    from procedures.errors import ProcedureError
-    from virtual_hw.errors import VirtualHwError
-
-    return (BenchError, DriverError, ProcedureError, VirtualHwError)
-
-
-def usage_errors() -> tuple[type[BaseException], ...]:
-    """Errors that mean the input was bad (exit code USAGE rather than ERROR)."""
-    from bench.errors import RecordingError, UsageError
-    from drivers.errors import CommandInvalid, ConfigError, ProtocolError
-    from procedures.errors import SpecError
-    from virtual_hw.errors import ParameterError
-
-    return (UsageError, RecordingError, CommandInvalid, ConfigError, ProtocolError, SpecError,
-            ParameterError)
-
-
-class ErrorReportingGroup(click.Group):
-    """A click group that turns the project's errors into one line and an exit code.
-
-    Bad input (:func:`usage_errors`) exits with USAGE, other project errors with
-    ERROR; ``OSError`` exits with ``os_error_code``. ``--debug`` re-raises instead.
-    """
-
-    os_error_code = ExitCode.USAGE  # for bench: mostly files named on the command line
-
-    def invoke(self, ctx: click.Context) -> Any:
-        debug = bool(ctx.params.get("debug"))
-        try:
-            return super().invoke(ctx)
-        except project_errors() as exc:
-            if debug:
-                raise
-            code = ExitCode.USAGE if isinstance(exc, usage_errors()) else ExitCode.ERROR
-            click.echo(f"error: {printable(without_traceback(str(exc)))}", err=True)
-            ctx.exit(int(code))
-        except OSError as exc:
-            if debug:
-                raise
-            click.echo(f"error: {printable(without_traceback(str(exc)))}", err=True)
-            ctx.exit(int(self.os_error_code))
-
-
 class LazyGroup(ErrorReportingGroup):
     """A click group whose sub-commands are the modules of :mod:`bench.commands`."""
+
+    def error_text(self, exc: BaseException) -> str:
+        """Error lines without terminal escapes or embedded tracebacks (bench.safe_text)."""
+        return printable(without_traceback(str(exc)))
 
     def list_commands(self, ctx: click.Context) -> list[str]:
         package = importlib.import_module(_COMMANDS_PACKAGE)

@@ -2,16 +2,18 @@
 
 from __future__ import annotations
 
+from drivers.errors import ActuatorBenchError, BadInputError
 
-class BenchError(Exception):
+
+class BenchError(ActuatorBenchError):
     """Root of every error raised by :mod:`bench`."""
 
 
-class UsageError(BenchError, ValueError):
+class UsageError(BenchError, BadInputError, ValueError):
     """Bad options, configuration or input files given by the user."""
 
 
-class RecordingError(BenchError, OSError):
+class RecordingError(BenchError, BadInputError, OSError):
     """A recording cannot be written or read (not MCAP, truncated, corrupt, ...)."""
 
 

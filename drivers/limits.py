@@ -28,21 +28,20 @@ class CommandLimits:
         return 4.0 * self.eccentric_moment_kg_m * omega * omega
 
     def check(self, amplitude_n: float, frequency_hz: float, phase_deg: float) -> None:
-        """Raise :class:`CommandInvalid` naming the value and the expected range."""
+        """Raise :class:`CommandInvalid` naming the quantity, the expected range and the value."""
         for name, value in (("amplitude", amplitude_n), ("frequency", frequency_hz),
                             ("phase", phase_deg)):
             if not math.isfinite(value):
-                raise CommandInvalid(f"{name}: expected a finite number, but got {value}")
+                raise CommandInvalid(name, value, "a finite number")
         if not self.frequency_min_hz <= frequency_hz <= self.frequency_max_hz:
             raise CommandInvalid(
-                f"frequency: expected {self.frequency_min_hz:g}..{self.frequency_max_hz:g} Hz "
-                f"(working band), but got {frequency_hz:g} Hz"
-            )
+                "frequency", frequency_hz,
+                f"{self.frequency_min_hz:g}..{self.frequency_max_hz:g} Hz (working band)",
+                given=f"{frequency_hz:g} Hz")
         f_max = self.max_amplitude_n(frequency_hz)
         if not 0.0 <= amplitude_n <= f_max:
             raise CommandInvalid(
-                f"amplitude: expected 0..{f_max:.1f} N (4 m w^2 r at {frequency_hz:g} Hz), "
-                f"but got {amplitude_n:g} N"
-            )
+                "amplitude", amplitude_n, f"0..{f_max:.1f} N (4 m w^2 r at {frequency_hz:g} Hz)",
+                given=f"{amplitude_n:g} N")
         if not 0.0 <= phase_deg < 360.0:
-            raise CommandInvalid(f"phase: expected 0..<360 deg, but got {phase_deg:g} deg")
+            raise CommandInvalid("phase", phase_deg, "0..<360 deg", given=f"{phase_deg:g} deg")

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from drivers.errors import ProtocolError
+from drivers.errors import ActuatorBenchError, BadInputError, ProtocolError
 
 
-class ProcedureError(Exception):
+class ProcedureError(ActuatorBenchError):
     """Root of every error raised by :mod:`procedures`."""
 
 
-class SpecError(ProcedureError, ValueError):
+class SpecError(ProcedureError, BadInputError, ValueError):
     """The spec file is malformed; the message names the key and what was expected."""
 
 

@@ -4,7 +4,8 @@
     virtual-hw serve --socketcand 127.0.0.1:0 --clock lockstep --model ideal
 
 Errors of the project's packages become one line ``error: ...`` with the exit
-codes of :mod:`bench.exit_codes`; ``--debug`` shows the traceback.
+codes of ``bench`` (:mod:`drivers.cli_errors`, shared by both command lines);
+``--debug`` shows the traceback.
 """
 
 from __future__ import annotations
@@ -22,8 +23,7 @@ from typing import Any
 
 import click
 
-from bench.cli import ErrorReportingGroup
-from bench.exit_codes import ExitCode
+from drivers.cli_errors import ErrorReportingGroup, ExitCode
 from drivers.options import bus_options
 
 

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from drivers.errors import ActuatorBenchError, BadInputError
 
-class VirtualHwError(Exception):
+
+class VirtualHwError(ActuatorBenchError):
     """Root of every error raised by :mod:`virtual_hw`."""
 
 
-class ParameterError(VirtualHwError, ValueError):
+class ParameterError(VirtualHwError, BadInputError, ValueError):
     """A parameter file or override is malformed or out of range."""
 
 

@@ -15,17 +15,17 @@ def command(log: Path) -> None:
     Verdicts are scored now with the spec attached to the recording (as `bench score`
     does) unless the recording holds verdict events of its own.
     """
-    from bench.cli import project_errors
     from bench.recording.inspection import summarize
     from bench.safe_text import printable
     from bench.scored_recording import load_spec_for
+    from drivers.errors import ActuatorBenchError
     from procedures.scoring import score_recording
 
     scored: dict[str, str] = {}
     try:
         result = score_recording(log, load_spec_for(None, log))
         scored = {p.name: f"{p.outcome.value} (scored now)" for p in result.procedures}
-    except project_errors():
+    except ActuatorBenchError:
         pass  # summarize() below reports what is wrong with the file
     for line in summarize(log, scored):
         click.echo(printable(line))  # metadata from the file: no control character acts
