@@ -19,6 +19,8 @@ import threading
 import time
 from typing import Any, Protocol, TextIO
 
+import numpy as np
+
 REDRAW_INTERVAL_S = 0.2  # 5 redraws per second: readable, and costs nothing
 LIVE_WINDOW_SAMPLES = 250  # 250 ms of 1 kHz force telemetry: >= 4.75 periods in 19..23 Hz
 
@@ -67,8 +69,6 @@ def live_force_estimate(time_us: Any, force_n: Any) -> tuple[float | None, float
     Amplitude: sqrt(2) x RMS about the mean. Frequency: from the interpolated
     upward mean crossings (first to last) over the window, in drive time.
     """
-    import numpy as np
-
     t = np.asarray(time_us, dtype=np.float64)[-LIVE_WINDOW_SAMPLES:]
     f = np.asarray(force_n, dtype=np.float64)[-LIVE_WINDOW_SAMPLES:]
     if f.size < LIVE_WINDOW_SAMPLES // 2:

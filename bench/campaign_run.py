@@ -14,7 +14,8 @@ from pathlib import Path
 from typing import Any
 
 from bench import __version__
-from bench.campaign import (
+from bench.campaign_progress import CampaignProgress
+from bench.campaign_settings import (
     FIRST_CONTACT_TIMEOUT_S,
     SAFE_STATE_WAIT_US,
     SPEC_MEDIA_TYPE,
@@ -26,12 +27,19 @@ from bench.campaign import (
     recording_name,
     unique_recording_path,
 )
-from bench.campaign_progress import CampaignProgress
 from bench.campaign_target import TargetSession
 from bench.errors import RecordingError, RunBroken
+from bench.output_files import OutputPolicy
+from bench.recording.reader import Recording
+from bench.recording.writer import Recorder
+from bench.reports import write_reports
 from bench.run_record import RunRecord
 from bench.safe_text import without_traceback
+from drivers.client import DriveClient
+from drivers.errors import DriverError, TelemetryTimeout
 from drivers.protocol import BenchState, DriveState
+from procedures.procedure import ProcedureContext
+from procedures.scoring import score_recording
 
 _SAFE_STATES = (DriveState.DISABLED, DriveState.FAULT)
 
@@ -94,7 +102,6 @@ def wait_for_drive(client: Any, timeout_s: float = FIRST_CONTACT_TIMEOUT_S,
     of wall time have passed; ``on_wait()`` is called
     once when the first attempt times out, ``check()`` before every attempt.
     """
-    from drivers.errors import TelemetryTimeout
 
     deadline = time.monotonic() + timeout_s
     told = False
@@ -140,7 +147,6 @@ class CampaignRun:
         self.fraction = 0.0
 
     def execute(self) -> RunResult:
-        from drivers.client import DriveClient
 
         s = self.session
         client = DriveClient(s.bus, clock=s.clock, limits=s.limits,  # type: ignore[arg-type]
@@ -195,7 +201,6 @@ class CampaignRun:
 
     # -- driving -----------------------------------------------------------------
     def _open_recording(self, client: Any, identity: Any) -> None:
-        from bench.recording.writer import Recorder
 
         st = self.settings
         started = datetime.now(UTC)
@@ -266,7 +271,6 @@ class CampaignRun:
         })
 
     def _drive(self, client: Any, recorder: Any) -> None:
-        from procedures.procedure import ProcedureContext
 
         st = self.settings
         client.bench_state = BenchState.RUNNING
@@ -300,7 +304,6 @@ class CampaignRun:
     def _stop_safely(self, client: Any, recorder: Any, error: str, aborted: bool) -> None:
         """Disable the drive (at once when aborting), wait until it reports DISABLED or
         FAULT (at most SAFE_STATE_WAIT_US of drive time), record abort/run_end."""
-        from drivers.errors import DriverError
 
         if self._identity is not None:
             self._write_dut(recorder, self._identity)
@@ -331,7 +334,6 @@ class CampaignRun:
         """Advance until a DriveStatus stamped after ``disabled_at_us`` (the disable's
         applied time) says DISABLED or FAULT; a status from before the disable (still
         the latest one right after the acknowledgement, in lockstep) does not count."""
-        from drivers.errors import DriverError
 
         deadline = max(client.drive_time_us, disabled_at_us) + SAFE_STATE_WAIT_US
         try:
@@ -344,10 +346,6 @@ class CampaignRun:
 
     # -- scoring and reports ----------------------------------------------------------
     def _score_and_report(self, path: Path, aborted: bool, error: str) -> RunResult:
-        from bench.output_files import OutputPolicy
-        from bench.recording import Recording
-        from bench.reports import write_reports
-        from procedures.scoring import score_recording
 
         started = time.monotonic()
         with Recording.open(path) as recording:

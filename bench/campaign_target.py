@@ -20,15 +20,14 @@ import json
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import can
 
 from drivers.bus import BusConfig, open_bus
 from drivers.limits import CommandLimits
-
-if TYPE_CHECKING:
-    from virtual_hw.parameters import ActuatorConfig
+from virtual_hw.embedded import start_embedded
+from virtual_hw.parameters import ActuatorConfig, load_config
+from virtual_hw.simulation import VirtualDrive
 
 VIRTUAL_PARAMS_MEDIA_TYPE = "application/toml"
 
@@ -86,8 +85,6 @@ class CampaignTarget:
         self._shared_bus: can.BusABC | None = None
         self._config: ActuatorConfig | None = None
         if bus is None:
-            from virtual_hw.parameters import load_config
-
             self._config = load_config(virtual.params_path, virtual.overrides)
         if limits is not None:
             self.limits = limits
@@ -129,9 +126,6 @@ class CampaignTarget:
 
     def _virtual_session(self, config: ActuatorConfig,
                          repeat_index: int) -> Iterator[TargetSession]:
-        from virtual_hw.embedded import start_embedded
-        from virtual_hw.simulation import VirtualDrive
-
         def build() -> VirtualDrive:
             return VirtualDrive(config, seed=repeat_index)
 

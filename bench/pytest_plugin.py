@@ -261,10 +261,10 @@ class BenchHarness:
         return path
 
     def score(self, path: str | Path) -> Any:
-        """Score a recording against the spec (``procedures.scoring.score_recording``)."""
-        from procedures.scoring import score_recording
+        """Score a recording against the spec (``bench.scored_recording.score_file``)."""
+        from bench.scored_recording import score_file
 
-        return score_recording(path, self.spec)
+        return score_file(path, self.spec)
 
     def run(self, *names: str) -> Any:
         """Record and score; returns the :class:`procedures.results.ScoredRun`."""

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import UsageError
+from bench.recording.reader import Recording
 from procedures.results import MeasurementResult, Outcome, ProcedureResult, ScoredRun
 
 SCHEMA_VERSION = 1
@@ -381,10 +382,8 @@ class _RecordingFacts:
 
 
 def _read_recording_facts(path: str | Path, recording: Any | None = None) -> _RecordingFacts:
-    """Metadata and first/last times of a recording (:class:`bench.recording.Recording`)."""
+    """Metadata and first/last times of a recording (:class:`bench.recording.reader.Recording`)."""
     if recording is None:
-        from bench.recording import Recording
-
         with Recording.open(path) as opened:
             return _facts_of(opened)
     return _facts_of(recording)

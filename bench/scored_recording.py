@@ -3,19 +3,29 @@
 The one place where ``bench report`` and ``bench compare`` turn their inputs into
 run records: ``.mcap`` files are scored with :func:`procedures.scoring.score_recording`
 against the spec (the given file, else the default spec), everything else is read
-as a run record JSON file. Errors name the file and are one line.
+as a run record JSON file. Errors name the file and are one line. :func:`score_file`
+is the scorer for a path: the bench opens the recording, procedures/ scores it.
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+
+import click
 
 from bench.errors import RecordingError, UsageError
 from bench.recording.integrity import SPEC_ATTACHMENT_PREFIX
+from bench.recording.reader import Recording
 from bench.run_record import RunRecord
+from bench.safe_text import printable
+from procedures.protocol_version import check_protocol_version
+from procedures.results import ScoredRun
+from procedures.scoring import score_recording
+from procedures.spec import apply_overrides, load_spec, load_spec_bytes
+from procedures.spec_records import Spec
 
 
 def is_recording(path: str | Path) -> bool:
@@ -27,27 +37,20 @@ __all__ = ["SPEC_ATTACHMENT_PREFIX", "is_recording", "load_spec_for", "open_reco
            "spec_of_recording"]
 
 
-def load_spec_for(spec_path: str | Path | None, recording: str | Path | None = None) -> Any:
+def load_spec_for(spec_path: str | Path | None, recording: str | Path | None = None) -> Spec:
     """The spec to score with: ``spec_path``; else the spec attached to ``recording``
     (with the station overrides the run applied), so re-scoring gives the run's
     results; else the project's default (Table 4)."""
-    from procedures.spec import load_spec
-
     if spec_path is not None or recording is None or not is_recording(recording):
         return load_spec(spec_path)
     attached = spec_of_recording(recording)
     return attached if attached is not None else load_spec(None)
 
 
-def spec_of_recording(path: str | Path) -> Any | None:
+def spec_of_recording(path: str | Path) -> Spec | None:
     """The spec a recording was made with (its attachment), or None if it has none, or
-    if the recording is damaged (:attr:`bench.recording.Recording.integrity_problems`:
+    if the recording is damaged (:attr:`bench.recording.reader.Recording.integrity_problems`:
     scoring it gives ERROR whatever the spec, and a damaged spec is never used)."""
-    import json
-
-    from bench.recording import Recording
-    from procedures.spec import apply_overrides, load_spec_bytes
-
     _check_readable(path)
     with Recording.open(path) as recording:
         if recording.integrity_problems:
@@ -69,7 +72,14 @@ def spec_of_recording(path: str | Path) -> Any | None:
     return None
 
 
-def score_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | None = None
+def score_file(path: str | Path, spec: Spec) -> ScoredRun:
+    """Open the recording at ``path`` and score it against ``spec``
+    (:func:`procedures.scoring.score_recording`)."""
+    with Recording.open(path) as recording:
+        return score_recording(recording, spec)
+
+
+def score_with_warnings(path: str | Path, spec: Spec, spec_path: str | Path | None = None
                         ) -> tuple[RunRecord, tuple[str, ...]]:
     """Score the recording at ``path`` against ``spec``: its run record, and the warnings
     of reading and scoring it.
@@ -81,10 +91,6 @@ def score_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | Non
     unusable attached DBC, ...) and those of the protocol version check (another minor
     version; not made for a damaged recording), in that order.
     """
-    from bench.recording import Recording
-    from procedures.protocol_version import check_protocol_version
-    from procedures.scoring import score_recording
-
     _check_readable(path)
     with Recording.open(path) as recording:
         damage = tuple(f"damaged: {p}" for p in recording.integrity_problems)
@@ -92,40 +98,38 @@ def score_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | Non
         scored = score_recording(recording, spec)
         record = RunRecord.from_recording(path, scored, recording=recording)
         warnings = (*damage, *recording.warnings, *version_warnings)
-    used = spec_path if spec_path is not None else getattr(spec, "path", "")
+    used = spec_path if spec_path is not None else spec.path
     if used:  # the spec it was scored against now, which may not be the run's
         record = replace(record, spec_path=str(used))
     return record, tuple(warnings)
 
 
-def read_run(path: str | Path, spec: Any, spec_path: str | Path | None = None) -> RunRecord:
+def read_run(path: str | Path, spec: Spec | None, spec_path: str | Path | None = None) -> RunRecord:
     """A run record from a recording (scored now) or from a run record JSON file."""
     return read_run_with_warnings(path, spec, spec_path)[0]
 
 
-def read_run_with_warnings(path: str | Path, spec: Any, spec_path: str | Path | None = None
+def read_run_with_warnings(path: str | Path, spec: Spec | None,
+                           spec_path: str | Path | None = None
                            ) -> tuple[RunRecord, tuple[str, ...]]:
-    """:func:`read_run`, and the warnings of reading a recording (none for a JSON record)."""
+    """:func:`read_run`, and the warnings of reading a recording (none for a JSON record).
+
+    ``spec`` scores a recording (None: :func:`load_spec_for`); a run record ignores it."""
     if is_recording(path):
-        return score_with_warnings(path, spec, spec_path)
+        used = spec if spec is not None else load_spec_for(spec_path, path)
+        return score_with_warnings(path, used, spec_path)
     _check_readable(path)
     return RunRecord.load(path), ()
 
 
 def print_warnings(warnings: Sequence[str]) -> None:
     """Each warning as one ``warning: ...`` line on stderr."""
-    import click
-
-    from bench.safe_text import printable
-
     for text in warnings:
         click.echo(f"warning: {printable(text)}", err=True)
 
 
-def open_recording(path: str | Path) -> Any:
-    """The opened :class:`bench.recording.Recording` (for plots)."""
-    from bench.recording import Recording
-
+def open_recording(path: str | Path) -> Recording:
+    """The opened :class:`bench.recording.reader.Recording` (for plots)."""
     return Recording.open(path)
 
 

@@ -34,7 +34,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bench.campaign import CampaignSettings, run_campaign
-from bench.recording import Recording
+from bench.recording.reader import Recording
 from bench.recording.writer import RECORDER_WORKERS
 from drivers.protocol import Strategy
 

@@ -161,8 +161,7 @@ class ScheduleSession:
 
     def _state(self) -> int:
         status = self.ctx.client.status
-        state = getattr(status, "state", status)
-        return int(state) if state is not None else -1
+        return int(status.state) if status is not None else -1
 
     def _progress(self) -> None:
         done = (self.now_us - self.start_us) / self.planned_us

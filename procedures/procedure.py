@@ -21,11 +21,12 @@ import abc
 import dataclasses
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import Any, ClassVar, Protocol
 
-if TYPE_CHECKING:
-    from procedures.results import ProcedureResult
-    from procedures.window import ProcedureWindow
+from drivers.drive_records import Ack, DriveStatusValues
+from procedures.results import ProcedureResult
+from procedures.spec_records import Spec
+from procedures.window import ProcedureWindow
 
 
 @dataclass(frozen=True)
@@ -78,7 +79,33 @@ def planned(values: tuple[float, float, float], purpose: str,
                           purpose, dict(sources or {}))
 
 
-EventSink = Callable[..., Any]  # Recorder.event(kind, drive_time_us=None, **fields)
+class DriveControl(Protocol):
+    """What a schedule uses of the drive client (:class:`drivers.client.DriveClient`)."""
+
+    @property
+    def drive_time_us(self) -> int: ...
+
+    @property
+    def status(self) -> DriveStatusValues | None: ...
+
+    def enable(self) -> Ack: ...
+
+    def command_force(self, amplitude_n: float, frequency_hz: float,
+                      phase_deg: float) -> int: ...
+
+    def wait_ack(self, sequence: int, timeout_s: float | None = None, *,
+                 check: bool = True) -> Ack: ...
+
+    def advance_until(self, drive_time_us: int, *, allow_fault: bool = False) -> int: ...
+
+
+class EventSink(Protocol):
+    """Where a schedule records what it did (``bench.recording.writer.Recorder.event``)."""
+
+    def __call__(self, kind: str, drive_time_us: int | None = None,
+                 **fields: Any) -> None: ...
+
+
 ProgressSink = Callable[[Progress], None]
 
 
@@ -90,15 +117,15 @@ def _ignore_progress(_: Progress) -> None:
 class ProcedureContext:
     """What a procedure may touch while it runs.
 
-    ``client`` is a :class:`drivers.client.DriveClient` (typed loosely so this
-    module imports without it); ``event`` is the recorder's ``event`` method;
-    ``spec`` is the loaded spec (procedures may read it, e.g. for the rated
+    ``client`` is the drive client (:class:`DriveControl`, what a
+    :class:`drivers.client.DriveClient` offers); ``event`` is the recorder's ``event``
+    method; ``spec`` is the loaded spec (procedures may read it, e.g. for the rated
     frequency, but never write limits into the schedule).
     """
 
-    client: Any
+    client: DriveControl
     event: EventSink
-    spec: Any = None
+    spec: Spec | None = None
     progress: ProgressSink = _ignore_progress
 
 
@@ -110,11 +137,10 @@ class Procedure(abc.ABC):
     measurements: ClassVar[tuple[MeasurementDecl, ...]]
     parameters_type: ClassVar[type[Any]]
 
-    def __init__(self, parameters: Any | None = None) -> None:
-        if parameters is None:  # the packaged spec's stimulus (the one source of values)
-            from procedures.spec import packaged_spec
-
-            parameters = packaged_spec().procedure(self.name).stimulus
+    def __init__(self, parameters: Any) -> None:
+        """``parameters``: the stimulus record of this procedure (from a spec: the one
+        source of values; :func:`procedures.registry.get_procedure` takes the packaged
+        spec's)."""
         if not isinstance(parameters, self.parameters_type):
             raise TypeError(
                 f"{self.name}: expected parameters of type {self.parameters_type.__name__}, "
@@ -124,20 +150,17 @@ class Procedure(abc.ABC):
 
     def parameters_dict(self) -> dict[str, Any]:
         """The stimulus parameters as plain data (recorded in procedure_start)."""
-        return _plain(dataclasses.asdict(self.parameters))
+        return {str(k): _plain(v) for k, v in dataclasses.asdict(self.parameters).items()}
 
     @classmethod
-    def parameters_from(cls, fields: Mapping[str, Any] | None, spec: Any = None) -> Any:
+    def parameters_from(cls, fields: Mapping[str, Any] | None, spec: Spec) -> Any:
         """Rebuild the stimulus parameters from a recorded procedure_start event.
 
         The recorded values win (they are what was run); unknown keys are ignored and
-        missing ones are taken from ``spec``'s stimulus of this procedure (default: the
-        packaged spec), so a recording made by an older or newer bench can be scored.
+        missing ones are taken from ``spec``'s stimulus of this procedure (a spec that
+        defines it: the scorer falls back to the packaged one), so a recording made by
+        an older or newer bench can be scored.
         """
-        if spec is None or not spec.has_procedure(cls.name):
-            from procedures.spec import packaged_spec
-
-            spec = packaged_spec()
         base = spec.procedure(cls.name).stimulus
         if not fields:
             return base
@@ -163,7 +186,7 @@ class Procedure(abc.ABC):
         """Drive the actuator through the schedule and record what was done."""
 
     @abc.abstractmethod
-    def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
+    def score(self, window: ProcedureWindow, spec: Spec) -> ProcedureResult:
         """Judge the recorded window against the spec (pure: no I/O)."""
 
 

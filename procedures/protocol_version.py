@@ -12,18 +12,19 @@ a different minor version only adds to the protocol, so it is scored with a warn
 from __future__ import annotations
 
 import re
-from typing import Any
 
 import numpy as np
 
+from drivers.codec import Codec
 from drivers.protocol import PROTOCOL_VERSION
 from procedures.errors import ProtocolVersionError
+from procedures.recording_source import RecordingSource
 
 Version = tuple[int, int]
 _VERSION_RE = re.compile(r"^\s*(\d+)\.(\d+)\s*$")
 
 
-def parse_version(text: Any) -> Version | None:
+def parse_version(text: object) -> Version | None:
     """``(major, minor)`` of ``"1.0"``, or None if ``text`` is not of that form."""
     match = _VERSION_RE.match(str(text))
     return (int(match.group(1)), int(match.group(2))) if match else None
@@ -33,7 +34,7 @@ def _text(version: Version) -> str:
     return f"{version[0]}.{version[1]}"
 
 
-def dbc_protocol_version(codec: Any) -> Version | None:
+def dbc_protocol_version(codec: Codec) -> Version | None:
     """The ``ProtocolVersion`` attribute of ``codec``'s DBC (None if it has none)."""
     dbc = getattr(getattr(codec, "database", None), "dbc", None)
     attributes = getattr(dbc, "attributes", None) or {}
@@ -41,7 +42,7 @@ def dbc_protocol_version(codec: Any) -> Version | None:
     return None if attribute is None else parse_version(attribute.value)
 
 
-def drive_protocol_version(recording: Any) -> Version | None:
+def drive_protocol_version(recording: RecordingSource) -> Version | None:
     """The protocol version the drive reported: its Identity page 0 frames, else the
     ``dut`` metadata (None when the recording has neither)."""
     codec = recording.codec
@@ -56,18 +57,18 @@ def drive_protocol_version(recording: Any) -> Version | None:
         if np.any(page0):
             i = int(np.flatnonzero(page0)[-1])  # the latest answer
             return int(major[i]), int(minor[i])
-    meta = getattr(recording, "metadata", {}).get("dut", {})
+    meta = recording.metadata.get("dut", {})
     return parse_version(meta["protocol_version"]) if "protocol_version" in meta else None
 
 
-def check_protocol_version(recording: Any, supported: Version = PROTOCOL_VERSION
+def check_protocol_version(recording: RecordingSource, supported: Version = PROTOCOL_VERSION
                            ) -> tuple[str, ...]:
     """Refuse a recording of another major protocol version; warnings for a minor one.
 
     Raises :class:`ProtocolVersionError` (one line naming both versions) if the attached
     DBC or the drive says another major version than ``supported``.
     """
-    name = getattr(getattr(recording, "path", None), "name", "the recording")
+    name = recording.path.name or "the recording"
     sources = (("its DBC's ProtocolVersion", dbc_protocol_version(recording.codec)),
                ("the drive's Identity", drive_protocol_version(recording)))
     warnings: list[str] = []

@@ -1,15 +1,13 @@
-"""The registry of procedures: a name -> implementation map of the Table 4 campaign.
+"""The registry of procedures: the Table 4 campaign's procedures, built from a spec.
 
     >>> from procedures.registry import get_procedure, procedure_names
     >>> procedure_names()[:2]
     ('minimum_force', 'synchronization')
     >>> get_procedure("phase_step").measurement_names()  # doctest: +SKIP
 
-The order of :func:`procedure_names` is the campaign order of ``bench run``:
-the minimum-force and synchronization procedures at dtheta = pi first (paper
-Fig. 11; both hold 0 N, so the second starts where the first ends), then the
-three steps in the paper's order (Fig. 12, 13, 14), then the sweep across the
-working band.
+The order of :func:`procedure_names` is the campaign order of ``bench run`` (the
+name -> class map is :mod:`procedures.catalog`, below the spec, which checks its
+procedures against it).
 
 Stimulus values come from a spec (the one source, :mod:`procedures.stimulus`):
 :func:`procedures_from_spec` builds the procedures a given spec defines;
@@ -19,64 +17,22 @@ Stimulus values come from a spec (the one source, :mod:`procedures.stimulus`):
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from procedures.errors import ProcedureError
+from procedures.catalog import CATALOG, UnknownProcedure, procedure_class, procedure_names
 from procedures.procedure import (
     MeasurementDecl,
     Procedure,
     ProcedureContext,
     Progress,
 )
+from procedures.spec import packaged_spec
+from procedures.spec_records import Spec
 from procedures.stimulus import check_against_spec
-
-if TYPE_CHECKING:
-    from procedures.spec_records import Spec
-
-
-class UnknownProcedure(ProcedureError, KeyError):
-    """A procedure name that is not in the registry; the message lists the valid ones."""
-
-    def __str__(self) -> str:  # KeyError would quote the message
-        return str(self.args[0]) if self.args else ""
-
-
-def _catalog() -> dict[str, type[Procedure]]:
-    # Imported here so the procedure modules can import this package's base classes.
-    from procedures.steady_procedures import (
-        FrequencyAccuracy,
-        MinimumForce,
-        Synchronization,
-    )
-    from procedures.step_procedures import AmplitudeStep, FrequencyStep, PhaseStep
-
-    ordered: tuple[type[Procedure], ...] = (MinimumForce, Synchronization, AmplitudeStep,
-                                             FrequencyStep, PhaseStep, FrequencyAccuracy)
-    return {cls.name: cls for cls in ordered}
-
-
-def procedure_names() -> tuple[str, ...]:
-    """Names of every registered procedure, in campaign order."""
-    return tuple(_catalog())
-
-
-def procedure_class(name: str) -> type[Procedure]:
-    catalog = _catalog()
-    try:
-        return catalog[name]
-    except KeyError:
-        valid = ", ".join(catalog)
-        raise UnknownProcedure(
-            f"expected a procedure name ({valid}), but got {name!r}"
-        ) from None
 
 
 def _spec_or_packaged(spec: Spec | None) -> Spec:
-    if spec is None:
-        from procedures.spec import packaged_spec
-
-        return packaged_spec()
-    return spec
+    return packaged_spec() if spec is None else spec
 
 
 def get_procedure(name: str, parameters: Any | None = None, *,
@@ -106,7 +62,7 @@ def procedures_from_spec(spec: Spec, names: Sequence[str] = ()) -> tuple[Procedu
     not define raises :class:`procedures.errors.SpecError`).
     """
     if not names:
-        return tuple(cls(spec.procedure(n).stimulus) for n, cls in _catalog().items()
+        return tuple(cls(spec.procedure(n).stimulus) for n, cls in CATALOG.items()
                      if spec.has_procedure(n))
     classes = [procedure_class(n) for n in names]  # all names checked before any is built
     return tuple(cls(spec.procedure(cls.name).stimulus) for cls in classes)

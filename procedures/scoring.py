@@ -23,6 +23,10 @@ A damaged recording (:attr:`bench.recording.reader.Recording.integrity_problems`
 CRC, a recorded hash or the summary that does not match) is not scored: the run and
 every measurement are ERROR with the problems as the reason.
 
+The recording is anything that satisfies :class:`procedures.recording_source.RecordingSource`
+(the bench's reader, :class:`bench.recording.reader.Recording`): the bench opens the
+file and passes it in (``bench.scored_recording.score_file`` for a path).
+
 Data problems become outcomes, never exceptions: a procedure that did not finish,
 a gap in telemetry, a burst of rejected frames or a drive fault in a measurement's
 span, or a
@@ -35,7 +39,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -43,13 +46,15 @@ import numpy.typing as npt
 
 from drivers.drive_time import extend_u32
 from drivers.protocol import CommandKind
+from procedures.catalog import UnknownProcedure, procedure_class
 from procedures.errors import ProcedureError
 from procedures.frame_faults import FrameFaults, frame_faults_of
 from procedures.measure import require_spec
 from procedures.procedure import Procedure
 from procedures.protocol_version import check_protocol_version
-from procedures.registry import UnknownProcedure, procedure_class
+from procedures.recording_source import RecordedEvent, RecordingSource, SignalTable
 from procedures.results import Limit, MeasurementResult, ProcedureResult, ScoredRun
+from procedures.spec import packaged_spec
 from procedures.spec_records import Spec
 from procedures.window import (
     US_PER_S,
@@ -77,11 +82,11 @@ class _Series:
         return self.columns[name]
 
 
-def _series(recording: Any, message: str, names: Sequence[str]) -> _Series:
+def _series(recording: RecordingSource, message: str, names: Sequence[str]) -> _Series:
     return _series_of(recording.signals(message), names)
 
 
-def _series_of(arrays: Any, names: Sequence[str]) -> _Series:
+def _series_of(arrays: SignalTable, names: Sequence[str]) -> _Series:
     t = np.asarray(arrays.drive_time_us, dtype=np.int64)
     cols = {n: np.asarray(arrays[n]) for n in names}
     keep = t >= 0
@@ -104,13 +109,13 @@ class RecordingData:
     commands: tuple[ForceCommandRecord, ...]
     reference: ReferenceTimeline
     frame_faults: FrameFaults
-    events: tuple[Any, ...]
+    events: tuple[RecordedEvent, ...]
     notes: tuple[str, ...]
     force_frame_id: int | None = None
     speed_frame_id: int | None = None
 
     @classmethod
-    def load(cls, recording: Any) -> RecordingData:
+    def load(cls, recording: RecordingSource) -> RecordingData:
         events = tuple(recording.events())
         commands, notes = _commands(recording, events)
         force_arrays = recording.signals("TelemetryForce")
@@ -159,8 +164,8 @@ class RecordingData:
         )
 
 
-def _commands(recording: Any, events: Sequence[Any]) -> tuple[tuple[ForceCommandRecord, ...],
-                                                               list[str]]:
+def _commands(recording: RecordingSource, events: Sequence[RecordedEvent]
+              ) -> tuple[tuple[ForceCommandRecord, ...], list[str]]:
     """Force commands from the frames, matched with their acks and their events."""
     notes: list[str] = []
     tx = recording.signals("ForceCommand")
@@ -232,7 +237,8 @@ def _commands(recording: Any, events: Sequence[Any]) -> tuple[tuple[ForceCommand
     return tuple(out), notes
 
 
-def _match_event(events: Sequence[Any], seq: int, log_ns: int, used: set[int]) -> Any | None:
+def _match_event(events: Sequence[RecordedEvent], seq: int, log_ns: int,
+                 used: set[int]) -> RecordedEvent | None:
     """The first unused command_sent event of ``seq`` logged at or after the frame."""
     for idx, event in enumerate(events):
         if idx in used or int(event.fields.get("sequence", -1)) != seq:
@@ -243,7 +249,8 @@ def _match_event(events: Sequence[Any], seq: int, log_ns: int, used: set[int]) -
     return None
 
 
-def _match_ack_event(events: Sequence[Any], seq: int, sent: Any | None) -> Any | None:
+def _match_ack_event(events: Sequence[RecordedEvent], seq: int,
+                     sent: RecordedEvent | None) -> RecordedEvent | None:
     if sent is None:
         return None
     for event in events:
@@ -252,7 +259,7 @@ def _match_ack_event(events: Sequence[Any], seq: int, sent: Any | None) -> Any |
     return None
 
 
-def _frame_id(recording: Any, message: str) -> int | None:
+def _frame_id(recording: RecordingSource, message: str) -> int | None:
     try:
         return int(recording.codec.frame_id(message))
     except Exception:  # a DBC without this message: the gap reasons count every stream
@@ -271,7 +278,7 @@ def _incomplete(proc: Procedure, spec: Spec, reason: str) -> tuple[MeasurementRe
                  for m in proc.measurements)
 
 
-def _run_reason(events: Sequence[Any], recording: Any) -> str:
+def _run_reason(events: Sequence[RecordedEvent], recording: RecordingSource) -> str:
     aborts = [e for e in events if e.kind == "abort"]
     if aborts:
         e = aborts[0]
@@ -279,7 +286,7 @@ def _run_reason(events: Sequence[Any], recording: Any) -> str:
         at = "" if e.drive_time_us is None else f" at drive time {e.drive_time_us / US_PER_S:.3f} s"
         return f"run aborted{at}: {why}"
     if not any(e.kind == "run_end" for e in events):
-        trunc = " (recording truncated)" if getattr(recording, "truncated", False) else ""
+        trunc = " (recording truncated)" if recording.truncated else ""
         return f"the run did not end: no run_end event{trunc}"
     return ""
 
@@ -311,8 +318,11 @@ def score_procedures(data: RecordingData, spec: Spec) -> tuple[ProcedureResult, 
         except UnknownProcedure as exc:
             results.append(ProcedureResult(name, (), start_us, None, str(exc)))
             continue
+        # missing recorded parameters come from the spec, else (a spec without this
+        # procedure: scored below as such) from the packaged one
+        source = spec if spec.has_procedure(name) else packaged_spec()
         try:
-            proc = cls(cls.parameters_from(start.fields.get("parameters"), spec))
+            proc = cls(cls.parameters_from(start.fields.get("parameters"), source))
         except ProcedureError as exc:  # SpecError: a recorded parameter is not valid
             results.append(ProcedureResult(name, (), start_us, None,
                                            f"recorded parameters: {exc}"))
@@ -345,8 +355,9 @@ def score_procedures(data: RecordingData, spec: Spec) -> tuple[ProcedureResult, 
     return tuple(results)
 
 
-def score_recording(recording: Any, spec: Spec) -> ScoredRun:
-    """Score ``recording`` (a :class:`bench.recording.reader.Recording` or a path).
+def score_recording(recording: RecordingSource, spec: Spec) -> ScoredRun:
+    """Score the opened ``recording`` (:class:`procedures.recording_source.RecordingSource`,
+    e.g. a :class:`bench.recording.reader.Recording`) against ``spec``.
 
     Pure: the same file and spec always give equal results; nothing is written.
     ``spec`` is a loaded spec (:func:`procedures.spec.load_spec`), else SpecError.
@@ -355,17 +366,11 @@ def score_recording(recording: Any, spec: Spec) -> ScoredRun:
     warnings of another minor version).
     """
     spec = require_spec(spec)
-    if isinstance(recording, (str, Path)):
-        from bench.recording.reader import Recording
-
-        path = str(recording)
-        with Recording.open(recording) as rec:
-            return _score(rec, spec, path)
-    return _score(recording, spec, str(getattr(recording, "path", "")))
+    return _score(recording, spec, str(recording.path))
 
 
-def _score(rec: Any, spec: Spec, path: str) -> ScoredRun:
-    problems = tuple(getattr(rec, "integrity_problems", ()))
+def _score(rec: RecordingSource, spec: Spec, path: str) -> ScoredRun:
+    problems = rec.integrity_problems
     if problems:  # damaged evidence is never scored
         return _damaged(rec, spec, path, problems)
     check_protocol_version(rec)  # another major version: refused before anything is decoded
@@ -378,7 +383,7 @@ def _score(rec: Any, spec: Spec, path: str) -> ScoredRun:
                      recording=path, reason=reason)
 
 
-def _damaged(rec: Any, spec: Spec, path: str, problems: Sequence[str]) -> ScoredRun:
+def _damaged(rec: RecordingSource, spec: Spec, path: str, problems: Sequence[str]) -> ScoredRun:
     """ERROR for the run and every measurement of each recorded procedure, with the
     recording's integrity problems as the reason; nothing is decoded or measured."""
     reason = f"the recording is damaged: {'; '.join(problems)}"

@@ -37,6 +37,7 @@ from drivers.toml_schema import (
     loads,
     reraise_as,
 )
+from procedures.catalog import UnknownProcedure, procedure_class
 from procedures.errors import SpecError
 from procedures.results import Limit
 from procedures.spec_records import (
@@ -54,6 +55,7 @@ from procedures.spec_records import (
     Spec,
     limit_tolerance,
 )
+from procedures.stimulus import parameters_from_spec
 
 _SINE_FIT_ESTIMATORS = ESTIMATORS[1:]
 
@@ -262,10 +264,6 @@ def _bind_procedure(proc: ProcedureSpec, band_hz: tuple[float, float]) -> Proced
     be present, and its parameters must build the procedure's stimulus record
     (:func:`procedures.stimulus.parameters_from_spec`).
     """
-    # imported here: the registry imports the procedure modules, which use the records
-    from procedures.registry import UnknownProcedure, procedure_class
-    from procedures.stimulus import parameters_from_spec
-
     where = f"spec.{proc.name}"
     try:
         cls = procedure_class(proc.name)

@@ -21,10 +21,21 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+import can
 import click
 
+from drivers.bus import open_bus
 from drivers.cli_errors import ErrorReportingGroup, ExitCode
-from drivers.options import bus_options
+from drivers.options import bus_config_from_options, bus_options
+from drivers.protocol import Strategy
+from virtual_hw.embedded import unique_channel_name
+from virtual_hw.errors import ParameterError, VirtualHwError
+from virtual_hw.ideal_model import IDEAL_FIRMWARE_VERSION, IdealDriveModel
+from virtual_hw.interface import DriveIdentity
+from virtual_hw.node import VirtualActuatorNode
+from virtual_hw.parameters import ActuatorConfig, load_config
+from virtual_hw.socketcand_server import SocketcandServer, parse_host_port
+from virtual_hw.supervisor import Supervisor, SupervisorConfig
 
 
 class _Group(ErrorReportingGroup):
@@ -41,13 +52,8 @@ def cli(debug: bool) -> None:
 def _build_model(kind: str, params: Path | None, overrides: Sequence[str],
                  strategy: str | None) -> tuple[Any, Any]:
     """(model, link defects) for ``--model``; registry of model names below."""
-    from virtual_hw.errors import ParameterError
-    from virtual_hw.parameters import load_config
-
     config = load_config(params, overrides)
     try:
-        from drivers.protocol import Strategy
-
         chosen = (Strategy.from_label(strategy) if strategy is not None
                   else config.parameters.simulation.strategy)
     except ValueError as exc:
@@ -59,11 +65,7 @@ def _build_model(kind: str, params: Path | None, overrides: Sequence[str],
     return builder(config, chosen), config.link_defects
 
 
-def _build_ideal(config: Any, strategy: Any) -> Any:
-    from virtual_hw.ideal_model import IDEAL_FIRMWARE_VERSION, IdealDriveModel
-    from virtual_hw.interface import DriveIdentity
-    from virtual_hw.supervisor import Supervisor, SupervisorConfig
-
+def _build_ideal(config: ActuatorConfig, strategy: Strategy) -> Any:
     supervisor_config = config.supervisor
     if not isinstance(supervisor_config, SupervisorConfig):
         supervisor_config = SupervisorConfig()
@@ -76,9 +78,10 @@ def _build_ideal(config: Any, strategy: Any) -> Any:
     return IdealDriveModel(supervisor)
 
 
-def _build_physics(config: Any, strategy: Any) -> Any:
-    from virtual_hw.errors import VirtualHwError
-
+def _build_physics(config: ActuatorConfig, strategy: Strategy) -> Any:
+    # by name, not an import at the top: `virtual-hw --help` and `--model ideal` do not pay
+    # the physics model's numba import (about 1.4 s), and a model that cannot load is one
+    # clear error of this option
     try:
         simulation = importlib.import_module("virtual_hw.simulation")
         drive_class = simulation.VirtualDrive
@@ -89,7 +92,7 @@ def _build_physics(config: Any, strategy: Any) -> Any:
     return drive_class(config, strategy=strategy)
 
 
-MODEL_BUILDERS: dict[str, Callable[[Any, Any], Any]] = {
+MODEL_BUILDERS: dict[str, Callable[[ActuatorConfig, Strategy], Any]] = {
     "ideal": _build_ideal,
     "physics": _build_physics,
 }
@@ -139,15 +142,6 @@ def serve(interface: str | None, channel: str | None, bitrate: int | None,
           clock: str, model_kind: str, strategy: str | None, params: Path | None,
           overrides: tuple[str, ...], duration: float | None) -> None:
     """Run the virtual actuator on a CAN bus until stopped."""
-    import can
-
-    from drivers.bus import open_bus
-    from drivers.options import bus_config_from_options
-    from virtual_hw.embedded import unique_channel_name
-    from virtual_hw.errors import VirtualHwError
-    from virtual_hw.node import VirtualActuatorNode
-    from virtual_hw.socketcand_server import SocketcandServer, parse_host_port
-
     model, link_defects = _build_model(model_kind, params, overrides, strategy)
     buses: list[can.BusABC] = []
     server: SocketcandServer | None = None

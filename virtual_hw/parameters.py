@@ -27,6 +27,7 @@ from virtual_hw.defects import Defects
 from virtual_hw.errors import ParameterError
 from virtual_hw.interface import LinkDefects
 from virtual_hw.parameter_spec import build, spec
+from virtual_hw.supervisor import SupervisorConfig
 
 _SECTION = Keys(free=True)  # each section is a table; build() checks its keys
 
@@ -238,8 +239,6 @@ def _parse_override(text: str) -> tuple[str, str, Any]:
 def _supervisor_config(table: Mapping[str, Any], defects: Defects,
                        load: LoadParameters) -> Any:
     """The supervisor's settings: its table, the load's m r, and the reference defects."""
-    from virtual_hw.supervisor import SupervisorConfig
-
     table = dict(table)
     table.setdefault("eccentric_moment_kg_m", load.eccentric_moment_kg_m)
     config = build(SupervisorConfig, table, "supervisor")

@@ -17,13 +17,12 @@ def command(log: Path) -> None:
     """
     from bench.recording.inspection import summarize
     from bench.safe_text import printable
-    from bench.scored_recording import load_spec_for
+    from bench.scored_recording import load_spec_for, score_file
     from drivers.errors import ActuatorBenchError
-    from procedures.scoring import score_recording
 
     scored: dict[str, str] = {}
     try:
-        result = score_recording(log, load_spec_for(None, log))
+        result = score_file(log, load_spec_for(None, log))
         scored = {p.name: f"{p.outcome.value} (scored now)" for p in result.procedures}
     except ActuatorBenchError:
         pass  # summarize() below reports what is wrong with the file

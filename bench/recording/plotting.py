@@ -67,6 +67,8 @@ def plot_recording(path: Path, output: Path, signals: Sequence[str], *,
                    t_to_s: float | None = None, force: bool = False) -> Path:
     """Plot ``signals`` of the recording ``path`` to the image ``output`` (never ``path``
     itself; an existing file only with ``force``: :mod:`bench.output_files`)."""
+    # imported here: the Agg backend must be selected before pyplot is first imported,
+    # and only `bench plot` needs pyplot
     import matplotlib
 
     matplotlib.use("Agg")

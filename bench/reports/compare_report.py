@@ -9,6 +9,8 @@ from collections.abc import Callable, Sequence
 from bench.compare import Comparison, MeasurementComparison, MeasurementStats, format_number
 from bench.errors import UsageError
 from bench.reports.html import FigureImage, facts_table, figure_html, page
+from bench.reports.run_figures import overlay_figures
+from bench.run_record import RunRecord
 
 COMPARE_FORMATS = ("terminal", "json", "html")
 _HEADERS = ("procedure", "measurement", "unit", "baseline", "candidate", "delta",
@@ -114,8 +116,6 @@ def render_compare_html(comparison: Comparison, figures: Sequence[FigureImage] =
 
 
 def _side_text(records: Sequence[object]) -> str:
-    from bench.run_record import RunRecord
-
     runs = [r for r in records if isinstance(r, RunRecord)]
     identities = sorted({r.dut.identity or "?" for r in runs})
     strategies = sorted({r.dut.strategy or "?" for r in runs})
@@ -134,7 +134,5 @@ def render_comparison(comparison: Comparison, fmt: str, colour: bool = False) ->
     if fmt == "json":
         return render_compare_json(comparison)
     if fmt == "html":
-        from bench.reports.run_figures import overlay_figures
-
         return render_compare_html(comparison, overlay_figures(comparison))
     return render_compare_terminal(comparison, colour=colour)

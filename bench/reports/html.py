@@ -13,11 +13,10 @@ from __future__ import annotations
 import base64
 import html
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 from bench.output_files import NEW_FILES_ONLY, OutputPolicy, check_new_output, write_output
+from bench.recording.reader import Recording
 from bench.reports.formatting import (
     format_uncertainty,
     format_value,
@@ -25,6 +24,8 @@ from bench.reports.formatting import (
     summary_line,
     verdict_text,
 )
+from bench.reports.plots import FigureImage
+from bench.reports.run_figures import run_figures
 from bench.run_record import RunRecord
 
 STYLE = """
@@ -44,14 +45,7 @@ img { max-width: 100%; height: auto; }
 """
 
 
-@dataclass(frozen=True)
-class FigureImage:
-    """One figure of a report: a PNG (or None with the reason it is missing)."""
-
-    section: str  # procedure name, or "" for run-level figures
-    caption: str
-    png: bytes | None
-    note: str = ""
+__all__ = ["FigureImage", "figure_html", "page", "render_html", "write_html"]
 
 
 def png_data_uri(png: bytes) -> str:
@@ -137,10 +131,8 @@ def render_html(record: RunRecord, figures: Sequence[FigureImage]) -> str:
     return page(title, body)
 
 
-def write_html(record: RunRecord, recording: Any | None, out_dir: Path,
+def write_html(record: RunRecord, recording: Recording | None, out_dir: Path,
                policy: OutputPolicy = NEW_FILES_ONLY) -> Path:
-    from bench.reports.run_figures import run_figures
-
     target = Path(out_dir) / f"{report_basename(record)}.html"
     check_new_output(target, inputs=policy.inputs, force=policy.force or policy.next_free_name)
     figures = run_figures(record, recording) if recording is not None else []

@@ -1,4 +1,4 @@
-"""Plots of the HTML reports, as PNG bytes (matplotlib's Agg canvas, imported lazily).
+"""Plots of the HTML reports, as PNG bytes (matplotlib's Agg canvas).
 
 Every function takes plain arrays (times in seconds, values in their units) and
 returns the PNG image; none reads files, so the HTML writers decide what to plot
@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
 
 ArrayLike = npt.ArrayLike
 
@@ -23,6 +25,17 @@ ArrayLike = npt.ArrayLike
 # report with a dozen plots stays a few hundred kB.
 FIGURE_SIZE_IN = (8.0, 3.0)
 DPI = 100
+
+
+@dataclass(frozen=True)
+class FigureImage:
+    """One figure of a report: a PNG (or None with the reason it is missing); the HTML
+    writers (:mod:`bench.reports.html`) lay them out."""
+
+    section: str  # procedure name, or "" for run-level figures
+    caption: str
+    png: bytes | None
+    note: str = ""
 
 
 @dataclass(frozen=True)
@@ -72,9 +85,6 @@ def render_panels(panels: Sequence[Panel], title: str = "",
     """Stacked panels sharing the x axis, as PNG bytes."""
     if not panels:
         raise ValueError("expected at least one panel to plot, but got none")
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     width, height = FIGURE_SIZE_IN
     figure = Figure(figsize=(width, height * len(panels) * 0.8 + 0.6), dpi=DPI)
     FigureCanvasAgg(figure)
@@ -120,9 +130,6 @@ def _draw_panel(axes: Any, panel: Panel) -> None:
 
 def placeholder_png(message: str) -> bytes:
     """A small image that says why a plot is missing (keeps the report's layout)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     figure = Figure(figsize=(FIGURE_SIZE_IN[0], 0.8), dpi=DPI)
     FigureCanvasAgg(figure)
     figure.text(0.5, 0.5, message, ha="center", va="center", fontsize="medium", wrap=True)

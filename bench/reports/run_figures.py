@@ -20,12 +20,18 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Sequence
 from functools import partial
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from bench.reports.html import FigureImage
+from bench.recording.reader import Recording
+from bench.reports.plots import Band, FigureImage, Marker, Panel, Series, render_panels
 from bench.run_record import ProcedureRecord, RunRecord
+from procedures.scoring import RecordingData
+from procedures.spec import load_spec
+from procedures.window import ProcedureWindow
+from procedures.windowed_fit import sliding_sine_fit
 
 US_PER_S = 1_000_000
 # Estimator windows of the plots: the scorer's default window (procedures/spec_rules.py,
@@ -45,10 +51,10 @@ DEFAULT_TOLERANCE_PERCENT = {"amplitude": 5.0, "phase": 5.0, "frequency": 0.1}
 # A 5 % phase error is read as 5 % of the 180 deg phase step (the Table 4 step).
 PHASE_PERCENT_BASE_DEG = 180.0
 
-WindowSource = Callable[[Any, RunRecord], dict[str, Any]]
+WindowSource = Callable[[Recording, RunRecord], dict[str, ProcedureWindow]]
 
 
-def run_figures(record: RunRecord, recording: Any) -> list[FigureImage]:
+def run_figures(record: RunRecord, recording: Recording) -> list[FigureImage]:
     """All figures of a run report (empty when the windows cannot be read)."""
     try:
         windows = procedure_windows(recording, record)
@@ -71,13 +77,11 @@ def run_figures(record: RunRecord, recording: Any) -> list[FigureImage]:
     return figures
 
 
-def procedure_windows(recording: Any, record: RunRecord) -> dict[str, Any]:
+def procedure_windows(recording: Recording, record: RunRecord) -> dict[str, ProcedureWindow]:
     """The decoded window of each procedure of the recording, by procedure name."""
-    from procedures.scoring import RecordingData
-
     data = RecordingData.load(recording)
     events = list(data.events)
-    windows: dict[str, Any] = {}
+    windows: dict[str, ProcedureWindow] = {}
     for index, start in enumerate(events):
         if start.kind != "procedure_start" or start.drive_time_us is None:
             continue
@@ -97,9 +101,7 @@ def procedure_windows(recording: Any, record: RunRecord) -> dict[str, Any]:
 # ---- the three figures --------------------------------------------------------------------
 
 
-def force_png(window: Any) -> bytes:
-    from bench.reports.plots import Marker, Panel, Series, render_panels
-
+def force_png(window: ProcedureWindow) -> bytes:
     t_us, force = np.asarray(window.force_time_us), np.asarray(window.force_n)
     if t_us.size == 0:
         raise LookupError("no force telemetry in the window")
@@ -119,9 +121,8 @@ def force_png(window: Any) -> bytes:
     return render_panels(panels, f"{window.procedure}: force")
 
 
-def estimates_png(window: Any, procedure: ProcedureRecord, spec_path: str = "") -> bytes:
-    from bench.reports.plots import Band, Marker, Panel, Series, render_panels
-
+def estimates_png(window: ProcedureWindow, procedure: ProcedureRecord,
+                  spec_path: str = "") -> bytes:
     fits = window_fits(window)
     ok = np.asarray(fits.ok)
     if not np.any(ok):
@@ -170,9 +171,7 @@ def estimates_png(window: Any, procedure: ProcedureRecord, spec_path: str = "") 
                                  f"({PLOT_WINDOW_S:g} s windows)")
 
 
-def sides_png(window: Any) -> bytes:
-    from bench.reports.plots import Panel, Series, render_panels
-
+def sides_png(window: ProcedureWindow) -> bytes:
     panels = []
     speed_t = np.asarray(window.speed_time_us)
     if speed_t.size:
@@ -218,8 +217,6 @@ def overlay_figures(comparison: Any) -> list[FigureImage]:
 
 
 def overlay_png(name: str, baseline: Any, candidate: Any) -> bytes:
-    from bench.reports.plots import Panel, Series, render_panels
-
     amplitude: list[Any] = []
     phase: list[Any] = []
     for label, window, style in (("baseline", baseline, "-"), ("candidate", candidate, "--")):
@@ -234,17 +231,14 @@ def overlay_png(name: str, baseline: Any, candidate: Any) -> bytes:
                          x_label="time from procedure start (s)")
 
 
-def _first_windows(records: Iterable[RunRecord]) -> dict[str, Any] | None:
-    from pathlib import Path
-
+def _first_windows(records: Iterable[RunRecord]) -> dict[str, ProcedureWindow] | None:
     for record in records:
         path = Path(record.recording_path) if record.recording_path else None
         if path is None or not path.is_file():
             continue
         try:
-            from bench.scored_recording import open_recording
-
-            return procedure_windows(open_recording(path), record)
+            with Recording.open(path) as recording:
+                return procedure_windows(recording, record)
         except Exception:  # an unreadable file: try the next repeat
             continue
     return None
@@ -253,9 +247,7 @@ def _first_windows(records: Iterable[RunRecord]) -> dict[str, Any] | None:
 # ---- helpers ------------------------------------------------------------------------------
 
 
-def window_fits(window: Any) -> Any:
-    from procedures.windowed_fit import sliding_sine_fit
-
+def window_fits(window: ProcedureWindow) -> Any:
     if not window.reference:
         raise LookupError("no applied force command, so no reference to fit against")
     return sliding_sine_fit(window.force_time_us, window.force_n, window_s=PLOT_WINDOW_S,
@@ -264,12 +256,12 @@ def window_fits(window: Any) -> Any:
                             end_us=int(window.end_us) if window.end_us is not None else None)
 
 
-def _applied_times(window: Any) -> list[int]:
+def _applied_times(window: ProcedureWindow) -> list[int]:
     inside = [c.applied_us for c in window.commands if c.applied and c.applied_us is not None]
     return sorted({int(a) for a in inside})
 
 
-def _spans_around(applied: Sequence[int], window: Any) -> list[tuple[int, int]]:
+def _spans_around(applied: Sequence[int], window: ProcedureWindow) -> list[tuple[int, int]]:
     """Force spans around each applied command after the first (the steps)."""
     steps = applied[1:] if len(applied) > 1 else []
     end = int(window.end_us) if window.end_us is not None else None
@@ -280,7 +272,7 @@ def _spans_around(applied: Sequence[int], window: Any) -> list[tuple[int, int]]:
     return spans
 
 
-def _settled_times(window: Any, procedure: ProcedureRecord) -> list[int]:
+def _settled_times(window: ProcedureWindow, procedure: ProcedureRecord) -> list[int]:
     """Drive times at which a settling time says the metric entered its band."""
     steps = _applied_times(window)[1:]
     out = []
@@ -303,8 +295,6 @@ def _settling_band(procedure: ProcedureRecord, spec_path: str = "") -> float | N
     if not any(m.name == "settling_time" for m in procedure.measurements):
         return None
     try:
-        from procedures.spec import load_spec
-
         entry = load_spec(spec_path or None).measurement(procedure.name, "settling_time")
     except Exception:  # no readable spec: the plot falls back to the tolerance band
         return None

@@ -27,7 +27,7 @@ from bench.campaign_run import reached_safe_state
 from bench.cli import cli
 from bench.errors import UsageError
 from bench.exit_codes import ExitCode
-from bench.recording import Recording
+from bench.recording.reader import Recording
 from drivers.drive_records import DriveStatusValues
 from drivers.limits import CommandLimits
 from drivers.protocol import DriveState, Strategy

@@ -26,7 +26,7 @@ import pytest
 from click.testing import CliRunner
 
 from bench.cli import cli
-from bench.recording import Recording
+from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
 from bench.reports import write_reports
 from bench.run_record import RunRecord, file_sha256, load_schema
@@ -128,10 +128,10 @@ def recordings(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 def test_record_from_a_real_recording(recordings: dict[str, Path]) -> None:
     path = recordings["fast"]
-    from procedures.scoring import score_recording
+    from bench.scored_recording import score_file
 
     spec = load_spec()
-    record = RunRecord.from_recording(path, score_recording(path, spec))
+    record = RunRecord.from_recording(path, score_file(path, spec))
     jsonschema.validate(record.to_dict(), load_schema())
     assert record.recording_sha256 == file_sha256(path)
     assert record.dut.identity == "fw-A" and record.clock_mode == "lockstep"

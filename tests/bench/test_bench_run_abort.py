@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.recording import Recording
+from bench.recording.reader import Recording
 from bench.run_record import RunRecord
 from drivers.protocol import ControlRequest, DriveState
 

@@ -15,11 +15,11 @@ import pytest
 from click.testing import CliRunner, Result
 
 from bench.cli import cli
-from bench.recording import Recording
+from bench.recording.reader import Recording
 from bench.run_record import RunRecord
+from bench.scored_recording import score_file
 from drivers.protocol import ControlRequest
 from procedures.registry import procedure_names
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 
 
@@ -101,7 +101,7 @@ def test_recording_is_self_describing_and_ends_disabled(nominal_campaign: Campai
 
 def test_run_verdicts_equal_a_later_rescore_of_the_file(nominal_campaign: CampaignRun) -> None:
     record = nominal_campaign.records()[0]
-    rescored = score_recording(record.recording_path, load_spec())
+    rescored = score_file(record.recording_path, load_spec())
     again = {(p.name, m.name): (m.outcome.value, m.value) for p in rescored.procedures
              for m in p.measurements}
     recorded = {(p, m.name): (m.outcome.value, m.value) for p, m in record.measurements}

@@ -18,9 +18,9 @@ from procedures_campaign_harness import record_campaign
 from bench.cli import cli
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
+from bench.scored_recording import score_file
 from procedures.registry import all_procedures, get_procedure, procedure_names
 from procedures.results import Outcome
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 from virtual_hw.ideal_model import build_ideal_drive
 
@@ -32,7 +32,7 @@ def ideal_recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 def test_every_procedure_passes_on_the_ideal_drive(ideal_recording: Path) -> None:
-    run = score_recording(ideal_recording, load_spec())
+    run = score_file(ideal_recording, load_spec())
     assert run.reason == ""
     assert [p.name for p in run.procedures] == list(procedure_names())
     bad = [(m.procedure, m.name, m.value, m.reason) for m in run.measurements
@@ -78,8 +78,8 @@ def test_recorded_commands_carry_applied_times(ideal_recording: Path) -> None:
 def test_scoring_is_a_pure_function_of_file_and_spec(ideal_recording: Path) -> None:
     spec = load_spec()
     before = ideal_recording.read_bytes()
-    first = score_recording(ideal_recording, spec)
-    second = score_recording(ideal_recording, spec)
+    first = score_file(ideal_recording, spec)
+    second = score_file(ideal_recording, spec)
     assert repr(first) == repr(second)  # repr: NaN uncertainties compare equal as text
     assert ideal_recording.read_bytes() == before
 
@@ -99,7 +99,7 @@ def _tightened(path: Path, tmp_path: Path) -> Path:
 def test_rescoring_with_a_tighter_spec_changes_the_verdict(ideal_recording: Path,
                                                             tmp_path: Path) -> None:
     tight = load_spec(_tightened(ideal_recording, tmp_path))
-    run = score_recording(ideal_recording, tight)
+    run = score_file(ideal_recording, tight)
     failed = [(m.procedure, m.name) for m in run.measurements if m.outcome is Outcome.FAIL]
     assert failed == [("amplitude_step", "settling_time")]
     assert run.outcome is Outcome.FAIL
@@ -166,7 +166,7 @@ def test_missing_acknowledgement_is_an_error_of_that_procedure(ideal_recording: 
                                                                tmp_path: Path) -> None:
     copy = tmp_path / "no_ack.mcap"
     _copy_without_step_ack(ideal_recording, copy)
-    run = score_recording(copy, load_spec())
+    run = score_file(copy, load_spec())
     step = next(p for p in run.procedures if p.name == "amplitude_step")
     assert step.outcome is Outcome.ERROR
     assert all("acknowledgement" in m.reason for m in step.measurements)

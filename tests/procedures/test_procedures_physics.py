@@ -14,10 +14,10 @@ import pytest
 from procedures_campaign_harness import record_campaign
 from procedures_defects import DEFECTS
 
+from bench.scored_recording import score_file
 from drivers.protocol import Strategy
 from procedures.registry import all_procedures
 from procedures.results import Outcome, ScoredRun
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 from virtual_hw.parameters import load_config
 from virtual_hw.simulation import VirtualDrive
@@ -27,7 +27,7 @@ def _campaign(tmp_path: Path, *overrides: str) -> ScoredRun:
     drive = VirtualDrive(load_config(overrides=overrides), strategy=Strategy.CROSS_COUPLED)
     path = record_campaign(tmp_path / "physics.mcap", drive, all_procedures(),
                            strategy=Strategy.CROSS_COUPLED)
-    return score_recording(path, load_spec())
+    return score_file(path, load_spec())
 
 
 def _not_passing(run: ScoredRun) -> dict[tuple[str, str], Outcome]:

@@ -47,14 +47,15 @@ def test_every_required_measurement_is_in_the_spec() -> None:
 @pytest.mark.parametrize("name", sorted(TABLE4_PROCEDURES))
 def test_parameters_round_trip_through_the_recorded_dict(name: str) -> None:
     cls = procedure_class(name)
-    default = cls()
-    params = default.parameters
+    spec = load_spec()
+    params = get_procedure(name).parameters
+    assert params == spec.procedure(name).stimulus
     changed = dataclasses.replace(params, settle_s=params.settle_s + 0.25)
     recorded = cls(changed).parameters_dict()
-    assert cls.parameters_from(recorded) == changed
-    # unknown keys (a newer bench) are ignored; missing keys take their defaults
-    assert cls.parameters_from({"no_such_key": 1}) == params
-    assert cls.parameters_from(None) == params
+    assert cls.parameters_from(recorded, spec) == changed
+    # unknown keys (a newer bench) are ignored; missing keys take the spec's values
+    assert cls.parameters_from({"no_such_key": 1}, spec) == params
+    assert cls.parameters_from(None, spec) == params
 
 
 def test_parameters_are_frozen_and_typed() -> None:

@@ -9,6 +9,7 @@ import pytest
 from procedures_campaign_harness import record_campaign
 from procedures_synthetic_window import spec_with
 
+from bench.scored_recording import score_file
 from drivers.protocol import DriveState, FaultBit
 from procedures.frame_faults import FrameFaults
 from procedures.procedure import Progress
@@ -22,7 +23,7 @@ from virtual_hw.interface import LinkDefects
 
 
 def _amplitude_step_measurements(path: Path) -> dict[str, object]:
-    run = score_recording(path, load_spec())
+    run = score_file(path, load_spec())
     (procedure,) = run.procedures
     return {"run": run, "procedure": procedure,
             "by_name": {m.name: m for m in procedure.measurements}}
@@ -61,7 +62,7 @@ def test_isolated_crc_failures_are_reported_and_the_spec_sets_the_limit(tmp_path
     path = record_campaign(tmp_path / "crc-isolated.mcap", build_ideal_drive(),
                            [get_procedure("amplitude_step")],
                            link_defects=LinkDefects(corrupt_every_n=997))
-    run = score_recording(path, load_spec())
+    run = score_file(path, load_spec())
     measurements = run.measurements
     assert {m.name for m in measurements} == {"settling_time", "amplitude_error"}
     for m in measurements:
@@ -70,7 +71,7 @@ def test_isolated_crc_failures_are_reported_and_the_spec_sets_the_limit(tmp_path
         assert 1 <= n <= 5, m.details
         assert f"{n} rejected frame(s) (bad CRC {n}) not used" in m.reason, m.reason
     strict = spec_with(lambda d: d["analysis"].__setitem__("max_rejected_frames", 0))
-    for m in score_recording(path, strict).measurements:
+    for m in score_file(path, strict).measurements:
         assert m.outcome is Outcome.ERROR, m
         assert "expected at most 0 per measured span" in m.reason, m.reason
 
@@ -158,7 +159,7 @@ def test_max_rejected_frames_must_be_a_whole_count(value: object) -> None:
 def test_recording_without_run_end_sets_the_run_reason(tmp_path: Path) -> None:
     path = record_campaign(tmp_path / "unfinished.mcap", build_ideal_drive(),
                            [get_procedure("minimum_force")], finish_run=False)
-    run = score_recording(path, load_spec())
+    run = score_file(path, load_spec())
     assert run.outcome is Outcome.ERROR
     assert "no run_end" in run.reason
     assert run.procedures[0].outcome is Outcome.PASS

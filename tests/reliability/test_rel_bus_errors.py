@@ -21,11 +21,11 @@ from bench.exit_codes import ExitCode
 from bench.recording.inspection import summarize
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
+from bench.scored_recording import score_file
 from drivers.bus import BusConfig, open_bus
 from drivers.errors import BusOpenError
 from procedures.registry import get_procedure
 from procedures.results import Outcome
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 from virtual_hw.cli import cli as vhw_cli
 from virtual_hw.ideal_model import build_ideal_drive
@@ -67,7 +67,7 @@ def test_error_frames_are_counted_recorded_and_not_fatal(tmp_path: Path) -> None
         assert rec.frame_stats["rx"].errors == 0
         assert any(f"error frames from the interface: {ERROR_FRAMES}" in line
                    for line in summarize(path))
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     assert scored.reason == ""
     assert {m.outcome for p in scored.procedures for m in p.measurements} == {Outcome.PASS}
 

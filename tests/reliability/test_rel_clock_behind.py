@@ -25,10 +25,10 @@ from rel_support import drain, rig, run_procedures, stop_process
 
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
+from bench.scored_recording import score_file
 from drivers.protocol import DriveState
 from procedures.registry import get_procedure
 from procedures.results import Outcome
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 from virtual_hw.ideal_model import build_ideal_drive
 from virtual_hw.supervisor_records import SupervisorConfig
@@ -75,7 +75,7 @@ def test_late_host_times_do_not_change_any_score(tmp_path: Path) -> None:
         assert spread > 0.3  # host times really are late and irregular
         assert np.any(np.diff(force.log_time_ns) < 0)  # even out of order in host time
     spec = load_spec()
-    a, b = score_recording(on_time, spec), score_recording(late, spec)
+    a, b = score_file(on_time, spec), score_file(late, spec)
     ma = [m for p in a.procedures for m in p.measurements]
     mb = [m for p in b.procedures for m in p.measurements]
     assert [m.name for m in ma] == [m.name for m in mb] == ["settling_time", "phase_error"]

@@ -22,11 +22,11 @@ from bench.recording import schemas
 from bench.recording.inspection import summarize
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
+from bench.scored_recording import score_file
 from drivers.client import DriveClient
 from procedures.frame_faults import frame_faults_of
 from procedures.registry import get_procedure
 from procedures.results import Outcome
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 from virtual_hw.ideal_model import build_ideal_drive
 from virtual_hw.interface import LinkDefects
@@ -180,7 +180,7 @@ def test_refused_frames_never_reach_the_data(faults_before_step: tuple[Path, Dri
 def test_faults_outside_measured_spans_leave_the_verdicts_alone(
         faults_before_step: tuple[Path, DriveClient]) -> None:
     path, _ = faults_before_step
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     outcomes = {m.name: m.outcome for p in scored.procedures for m in p.measurements}
     assert outcomes == {"settling_time": Outcome.PASS, "phase_error": Outcome.PASS}
 
@@ -193,7 +193,7 @@ def test_a_burst_of_bad_frames_in_a_span_turns_its_measurements_into_error(
                                          for i in range(10)]
     client = record(path, plan)
     assert client.stats.bad_crc == 10
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     results = [m for p in scored.procedures for m in p.measurements]
     assert {m.name for m in results} == {"settling_time", "phase_error"}
     for m in results:
@@ -215,7 +215,7 @@ def test_isolated_rejected_frames_in_a_span_are_reported_but_do_not_error(
                                          unknown_id, unknown_id, unknown_id])
     client = record(path, plan)
     assert client.stats.unknown_id == 3
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     results = [m for p in scored.procedures for m in p.measurements]
     assert {m.name for m in results} == {"settling_time", "phase_error"}
     for m in results:
@@ -237,7 +237,7 @@ def test_a_burst_of_repeated_and_out_of_order_frames_turns_its_span_into_error(
     plan = _spread(STEP_US + 1_200_000, [repeated] * 4 + [out_of_order] * 3)
     client = record(path, plan)
     assert (client.stats.repeated, client.stats.out_of_order) == (4, 3)
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     results = [m for p in scored.procedures for m in p.measurements]
     assert results
     for m in results:
@@ -260,7 +260,7 @@ def test_a_dropout_in_a_span_says_what_the_counters_found(tmp_path: Path, dropou
     path = tmp_path / "dropout.mcap"
     at_s = (STEP_US + 1_300_000) / 1e6
     record(path, [], LinkDefects(dropout_start_s=at_s, dropout_duration_s=dropout_ms / 1e3))
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     results = [m for p in scored.procedures for m in p.measurements]
     assert results
     for m in results:

@@ -38,12 +38,12 @@ from rel_support import (
 from bench.exit_codes import ExitCode
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
+from bench.scored_recording import score_file
 from drivers.client import DriveClient
 from drivers.errors import DriverError, TelemetryTimeout
 from drivers.protocol import ControlRequest
 from procedures.registry import get_procedure
 from procedures.results import Outcome
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 from virtual_hw.ideal_model import build_ideal_drive
 from virtual_hw.interface import LinkDefects
@@ -84,7 +84,7 @@ def test_drive_that_stops_answering_is_detected_at_the_grant_it_leaves_unanswere
     assert t[-1] == SILENT_AT_US - 1_000
     assert np.all(np.diff(t) == 1_000)
     assert t[0] == 1_000
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     assert "aborted" in scored.reason and "did not answer the time grant" in scored.reason
     for proc in scored.procedures:
         assert "TelemetryTimeout" in proc.reason
@@ -105,7 +105,7 @@ def test_telemetry_dropout_in_a_span_makes_its_measurements_error(tmp_path: Path
     t = force_times(path)
     gaps = np.diff(t)
     assert int(gaps.max()) == 101_000 and int(np.count_nonzero(gaps != 1_000)) == 1
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     for m in (m for p in scored.procedures for m in p.measurements):
         assert m.outcome is Outcome.ERROR, m
         assert "gap" in m.reason and "force telemetry" in m.reason, m.reason

@@ -1,0 +1,85 @@
+"""What the scorer reads from a recording: a typed Protocol that bench's reader satisfies.
+
+Scoring is a pure function of (recording, spec) (DESIGN.md), but reading MCAP files
+is the bench's part (:class:`bench.recording.reader.Recording`): the bench opens the
+file and passes it in; procedures/ depends only on this contract. Every member here is
+one the scorer (:mod:`procedures.scoring`, :mod:`procedures.protocol_version`,
+:mod:`procedures.frame_faults`) uses.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Mapping, Sequence
+from pathlib import Path
+from typing import Any, Protocol
+
+import can
+import numpy as np
+import numpy.typing as npt
+
+from drivers.codec import Codec
+from drivers.e2e import FrameStats
+
+
+class RecordedEvent(Protocol):
+    """One bench event read back (``bench.recording.events.Event``)."""
+
+    @property
+    def log_time_ns(self) -> int: ...
+
+    @property
+    def drive_time_us(self) -> int | None: ...
+
+    @property
+    def kind(self) -> str: ...
+
+    @property
+    def fields(self) -> Mapping[str, Any]: ...
+
+
+class SignalTable(Protocol):
+    """The E2E-valid samples of one message (``bench.recording.reader.SignalArrays``):
+    drive and log times, and one array per signal by name."""
+
+    @property
+    def drive_time_us(self) -> npt.NDArray[np.int64]: ...
+
+    @property
+    def log_time_ns(self) -> npt.NDArray[np.int64]: ...
+
+    def __len__(self) -> int: ...
+
+    def __getitem__(self, signal: str) -> npt.NDArray[Any]: ...
+
+
+class RecordingSource(Protocol):
+    """An opened recording, as the scorer reads it (``bench.recording.reader.Recording``)."""
+
+    @property
+    def path(self) -> Path: ...
+
+    @property
+    def truncated(self) -> bool: ...
+
+    @property
+    def codec(self) -> Codec: ...
+
+    @property
+    def integrity_problems(self) -> tuple[str, ...]:
+        """What the reader found damaged (CRCs, recorded hashes, summary); empty if intact."""
+        ...
+
+    @property
+    def metadata(self) -> Mapping[str, Mapping[str, str]]: ...
+
+    @property
+    def frame_stats(self) -> Mapping[str, FrameStats]: ...
+
+    def events(self, kind: str | None = None) -> Sequence[RecordedEvent]: ...
+
+    def signals(self, message_name: str) -> SignalTable: ...
+
+    def frames(self) -> Iterator[can.Message]: ...
+
+
+__all__ = ["RecordedEvent", "RecordingSource", "SignalTable"]
