@@ -37,6 +37,14 @@ def combine(outcomes: Iterable[Outcome]) -> Outcome:
     return worst
 
 
+def _at_least(value: float, bound: float) -> bool:
+    return value >= bound
+
+
+def _at_most(value: float, bound: float) -> bool:
+    return value <= bound
+
+
 @dataclass(frozen=True)
 class Limit:
     """Acceptance limits of one measurement; ``None`` is an open side.
@@ -71,7 +79,7 @@ class Limit:
         if value is None or not math.isfinite(value):
             return Outcome.ERROR, "no value could be measured"
         u = abs(uncertainty) if math.isfinite(uncertainty) else math.inf
-        for bound, inside in ((self.low, lambda v, b: v >= b), (self.high, lambda v, b: v <= b)):
+        for bound, inside in ((self.low, _at_least), (self.high, _at_most)):
             if bound is None:
                 continue
             if abs(value - bound) <= u:

@@ -69,6 +69,7 @@ from procedures.windowed_fit import (
 __all__ = [
     "COVERAGE_FACTOR",
     "Estimate",
+    "Metric",
     "PhaseReference",
     "SineFit",
     "WindowFits",
