@@ -34,9 +34,20 @@ from __future__ import annotations
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:  # types only: the plugin imports nothing heavy until a fixture runs
+    import can
+
+    from bench.recording.writer import Recorder
+    from drivers.bus import BusConfig
+    from drivers.client import DriveClient
+    from drivers.station import Station
+    from procedures.procedure import Procedure
+    from procedures.results import ScoredRun
+    from procedures.spec_records import Spec
 
 HIL_MARKER = "hil: needs real actuator hardware on a CAN bus (skipped unless a bus is configured)"
 
@@ -45,8 +56,8 @@ HIL_MARKER = "hil: needs real actuator hardware on a CAN bus (skipped unless a b
 class BenchConfig:
     """The plugin's options, resolved."""
 
-    bus: Any = None  # drivers.bus.BusConfig, or None for the embedded virtual actuator
-    station: Any = None  # drivers.station.Station
+    bus: BusConfig | None = None  # None for the embedded virtual actuator
+    station: Station | None = None
     clock: str = "lockstep"
     strategy: str = "cross-coupled"
     spec_path: Path | None = None
@@ -125,7 +136,7 @@ def bench_config(pytestconfig: pytest.Config) -> BenchConfig:
 
 
 @pytest.fixture(scope="session")
-def _bench_shared_bus(bench_config: BenchConfig) -> Iterator[Any]:
+def _bench_shared_bus(bench_config: BenchConfig) -> Iterator[can.BusABC | None]:
     """The configured real bus, opened once per session (None when virtual)."""
     if bench_config.bus is None:
         yield None
@@ -140,7 +151,8 @@ def _bench_shared_bus(bench_config: BenchConfig) -> Iterator[Any]:
 
 
 @pytest.fixture()
-def bench_bus(bench_config: BenchConfig, _bench_shared_bus: Any) -> Iterator[Any]:
+def bench_bus(bench_config: BenchConfig,
+              _bench_shared_bus: can.BusABC | None) -> Iterator[can.BusABC]:
     """A python-can bus with the drive on it: the configured bus, or a fresh virtual actuator."""
     if _bench_shared_bus is not None:
         yield _bench_shared_bus
@@ -165,7 +177,7 @@ def bench_bus(bench_config: BenchConfig, _bench_shared_bus: Any) -> Iterator[Any
 
 
 @pytest.fixture()
-def drive_client(bench_config: BenchConfig, bench_bus: Any) -> Iterator[Any]:
+def drive_client(bench_config: BenchConfig, bench_bus: can.BusABC) -> Iterator[DriveClient]:
     """A started DriveClient on ``bench_bus`` with the strategy selected; disabled after."""
     from bench.campaign_run import wait_for_drive
     from drivers.client import DriveClient
@@ -191,7 +203,7 @@ def drive_client(bench_config: BenchConfig, bench_bus: Any) -> Iterator[Any]:
 
 
 @pytest.fixture(scope="session")
-def bench_spec(bench_config: BenchConfig) -> Any:
+def bench_spec(bench_config: BenchConfig) -> Spec:
     """The spec (``--bench-spec`` or Table 4) with the station's overrides applied."""
     from procedures.spec import apply_overrides, load_spec
 
@@ -203,7 +215,7 @@ def bench_spec(bench_config: BenchConfig) -> Any:
 
 
 @pytest.fixture(scope="session")
-def bench_procedures() -> Callable[..., Any]:
+def bench_procedures() -> Callable[..., Procedure]:
     """``bench_procedures(name, parameters=None)``: a procedure of the registry."""
     from procedures.registry import get_procedure
 
@@ -211,7 +223,7 @@ def bench_procedures() -> Callable[..., Any]:
 
 
 @pytest.fixture()
-def bench_recorder(drive_client: Any, tmp_path: Path) -> Iterator[Any]:
+def bench_recorder(drive_client: DriveClient, tmp_path: Path) -> Iterator[Recorder]:
     """A Recorder writing ``tmp_path/bench.mcap``, listening to ``drive_client``."""
     from bench.recording.writer import Recorder
 
@@ -227,7 +239,7 @@ def bench_recorder(drive_client: Any, tmp_path: Path) -> Iterator[Any]:
 class BenchHarness:
     """Runs procedures on the drive client, records each call to its own MCAP file, scores it."""
 
-    def __init__(self, client: Any, spec: Any, out_dir: Path, strategy: str) -> None:
+    def __init__(self, client: DriveClient, spec: Spec, out_dir: Path, strategy: str) -> None:
         self.client = client
         self.spec = spec
         self.out_dir = out_dir
@@ -260,19 +272,19 @@ class BenchHarness:
         self.recordings.append(path)
         return path
 
-    def score(self, path: str | Path) -> Any:
+    def score(self, path: str | Path) -> ScoredRun:
         """Score a recording against the spec (``bench.scored_recording.score_file``)."""
         from bench.scored_recording import score_file
 
         return score_file(path, self.spec)
 
-    def run(self, *names: str) -> Any:
+    def run(self, *names: str) -> ScoredRun:
         """Record and score; returns the :class:`procedures.results.ScoredRun`."""
         return self.score(self.record(*names))
 
 
 @pytest.fixture()
-def bench(drive_client: Any, bench_spec: Any, bench_config: BenchConfig,
+def bench(drive_client: DriveClient, bench_spec: Spec, bench_config: BenchConfig,
           tmp_path: Path) -> BenchHarness:
     """A :class:`BenchHarness` on the drive client; recordings go to ``tmp_path``."""
     return BenchHarness(drive_client, bench_spec, tmp_path, bench_config.strategy)

@@ -24,8 +24,10 @@ from dataclasses import dataclass
 from typing import Any, ClassVar, Protocol
 
 from drivers.drive_records import Ack, DriveStatusValues
+from procedures.errors import SpecError
 from procedures.results import ProcedureResult
 from procedures.spec_records import Spec
+from procedures.stimulus import StimulusParameters
 from procedures.window import ProcedureWindow
 
 
@@ -135,9 +137,11 @@ class Procedure(abc.ABC):
     name: ClassVar[str]
     description: ClassVar[str]
     measurements: ClassVar[tuple[MeasurementDecl, ...]]
-    parameters_type: ClassVar[type[Any]]
+    parameters_type: ClassVar[type[StimulusParameters]]
+    # a subclass narrows this to its own record (an instance of ``parameters_type``)
+    parameters: StimulusParameters
 
-    def __init__(self, parameters: Any) -> None:
+    def __init__(self, parameters: StimulusParameters) -> None:
         """``parameters``: the stimulus record of this procedure (from a spec: the one
         source of values; :func:`procedures.registry.get_procedure` takes the packaged
         spec's)."""
@@ -153,7 +157,8 @@ class Procedure(abc.ABC):
         return {str(k): _plain(v) for k, v in dataclasses.asdict(self.parameters).items()}
 
     @classmethod
-    def parameters_from(cls, fields: Mapping[str, Any] | None, spec: Spec) -> Any:
+    def parameters_from(cls, fields: Mapping[str, Any] | None,
+                        spec: Spec) -> StimulusParameters:
         """Rebuild the stimulus parameters from a recorded procedure_start event.
 
         The recorded values win (they are what was run); unknown keys are ignored and
@@ -162,11 +167,14 @@ class Procedure(abc.ABC):
         an older or newer bench can be scored.
         """
         base = spec.procedure(cls.name).stimulus
+        if not isinstance(base, cls.parameters_type):  # a spec built without its stimulus
+            raise SpecError(f"spec.{cls.name}.parameters: expected the stimulus of "
+                            f"{cls.parameters_type.__name__}, but got {type(base).__name__}")
         if not fields:
             return base
         known = {f.name for f in dataclasses.fields(cls.parameters_type)}
-        values = {key: tuple(value) if isinstance(value, list) else value
-                  for key, value in fields.items() if key in known}
+        values: dict[str, Any] = {key: tuple(value) if isinstance(value, list) else value
+                                  for key, value in fields.items() if key in known}
         return dataclasses.replace(base, **values)
 
     def measurement_names(self) -> tuple[str, ...]:

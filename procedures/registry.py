@@ -17,7 +17,6 @@ Stimulus values come from a spec (the one source, :mod:`procedures.stimulus`):
 from __future__ import annotations
 
 from collections.abc import Sequence
-from typing import Any
 
 from procedures.catalog import CATALOG, UnknownProcedure, procedure_class, procedure_names
 from procedures.procedure import (
@@ -28,14 +27,14 @@ from procedures.procedure import (
 )
 from procedures.spec import packaged_spec
 from procedures.spec_records import Spec
-from procedures.stimulus import check_against_spec
+from procedures.stimulus import StimulusParameters, check_against_spec
 
 
 def _spec_or_packaged(spec: Spec | None) -> Spec:
     return packaged_spec() if spec is None else spec
 
 
-def get_procedure(name: str, parameters: Any | None = None, *,
+def get_procedure(name: str, parameters: StimulusParameters | None = None, *,
                   spec: Spec | None = None) -> Procedure:
     """The procedure ``name`` with the stimulus of ``spec`` (default: the packaged spec).
 

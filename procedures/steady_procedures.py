@@ -11,8 +11,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from procedures.drive_steps import ScheduleSession, seconds_to_us
 from procedures.measure import score_band_points, score_steady
 from procedures.procedure import (
@@ -23,10 +21,12 @@ from procedures.procedure import (
     planned,
 )
 from procedures.results import ProcedureResult
+from procedures.spec_records import Spec
 from procedures.stimulus import (
     FrequencyAccuracyParameters,
     MinimumForceParameters,
     SynchronizationParameters,
+    ZeroForceHoldParameters,
 )
 from procedures.window import ProcedureWindow
 
@@ -52,6 +52,8 @@ def _zero_level(frequency_hz: float) -> tuple[PlannedCommand, ...]:
 class _ZeroForceHold(Procedure):
     """Hold dtheta = pi at one frequency, observe, score the steady span."""
 
+    parameters: ZeroForceHoldParameters
+
     def planned_commands(self) -> tuple[PlannedCommand, ...]:
         return _zero_level(self.parameters.frequency_hz)
 
@@ -59,7 +61,7 @@ class _ZeroForceHold(Procedure):
         p = self.parameters
         _hold_at_zero(ctx, self, p.frequency_hz, p.settle_s, p.observe_s, p.spin_up_timeout_s)
 
-    def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
+    def score(self, window: ProcedureWindow, spec: Spec) -> ProcedureResult:
         return score_steady(self, window, spec,
                             observe_us=seconds_to_us(self.parameters.observe_s))
 
@@ -96,6 +98,7 @@ class FrequencyAccuracy(Procedure):
     description = ("Steady operation at points across the working band 19..23 Hz: "
                    "frequency error (Table 4 <= 0.1 %), amplitude and phase errors.")
     parameters_type = FrequencyAccuracyParameters
+    parameters: FrequencyAccuracyParameters
     measurements = (
         MeasurementDecl("frequency_error", "%",
                         "worst steady-state frequency error over the band points"),
@@ -131,7 +134,7 @@ class FrequencyAccuracy(Procedure):
                 session.hold_until(ack.applied_time_us + seconds_to_us(p.settle_s + p.observe_s),
                                    "observe")
 
-    def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
+    def score(self, window: ProcedureWindow, spec: Spec) -> ProcedureResult:
         p = self.parameters
         points = tuple((f, point_purpose(f)) for f in p.frequencies_hz)
         return score_band_points(self, window, spec, points=points,

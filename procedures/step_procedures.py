@@ -9,7 +9,7 @@ quantity over the spec's steady window.
 
 from __future__ import annotations
 
-from typing import Any, ClassVar
+from typing import ClassVar
 
 from procedures.drive_steps import ScheduleSession, seconds_to_us
 from procedures.measure import STEP_PURPOSE, score_step
@@ -21,6 +21,7 @@ from procedures.procedure import (
     planned,
 )
 from procedures.results import ProcedureResult
+from procedures.spec_records import Spec
 from procedures.stimulus import (
     AmplitudeStepParameters,
     FrequencyStepParameters,
@@ -39,6 +40,7 @@ class _StepProcedure(Procedure):
     """Base level -> settle -> step -> observe; scored by :func:`measure.score_step`."""
 
     metric: ClassVar[str]  # "amplitude", "frequency" or "phase"
+    parameters: AmplitudeStepParameters | FrequencyStepParameters | PhaseStepParameters
 
     def base(self) -> tuple[float, float, float]:
         raise NotImplementedError
@@ -66,7 +68,7 @@ class _StepProcedure(Procedure):
             ack = session.command(*self.stepped(), purpose=STEP_PURPOSE)
             session.hold_until(ack.applied_time_us + seconds_to_us(p.observe_s), "observe")
 
-    def score(self, window: ProcedureWindow, spec: Any) -> ProcedureResult:
+    def score(self, window: ProcedureWindow, spec: Spec) -> ProcedureResult:
         return score_step(self, window, spec)
 
 
@@ -76,6 +78,7 @@ class AmplitudeStep(_StepProcedure):
                    "Fig. 12): settling time and steady-state amplitude error.")
     metric = "amplitude"
     parameters_type = AmplitudeStepParameters
+    parameters: AmplitudeStepParameters
     measurements = (
         _SETTLING,
         MeasurementDecl("amplitude_error", "%",
@@ -105,6 +108,7 @@ class FrequencyStep(_StepProcedure):
                    "settling time and steady-state frequency error.")
     metric = "frequency"
     parameters_type = FrequencyStepParameters
+    parameters: FrequencyStepParameters
     measurements = (
         _SETTLING,
         MeasurementDecl("frequency_error", "%",
@@ -134,6 +138,7 @@ class PhaseStep(_StepProcedure):
                    "settling time and steady-state phase error.")
     metric = "phase"
     parameters_type = PhaseStepParameters
+    parameters: PhaseStepParameters
     measurements = (
         _SETTLING,
         MeasurementDecl("phase_error", "deg",
