@@ -21,6 +21,8 @@ from typing import Any, Protocol, TextIO
 
 import numpy as np
 
+from drivers.client import DriveClient
+
 REDRAW_INTERVAL_S = 0.2  # 5 redraws per second: readable, and costs nothing
 LIVE_WINDOW_SAMPLES = 250  # 250 ms of 1 kHz force telemetry: >= 4.75 periods in 19..23 Hz
 
@@ -34,7 +36,7 @@ class CampaignProgress(Protocol):
 
     def update(self, procedure: str, step: str, drive_time_us: int, fraction: float) -> None: ...
 
-    def attach_client(self, client: Any) -> None: ...
+    def attach_client(self, client: DriveClient | None) -> None: ...
 
     def message(self, text: str) -> None: ...
 
@@ -53,7 +55,7 @@ class SilentProgress:
     def update(self, procedure: str, step: str, drive_time_us: int, fraction: float) -> None:
         return None
 
-    def attach_client(self, client: Any) -> None:
+    def attach_client(self, client: DriveClient | None) -> None:
         return None
 
     def message(self, text: str) -> None:
@@ -93,7 +95,7 @@ class StderrProgress:
         self.stream = stream if stream is not None else sys.stderr
         isatty = getattr(self.stream, "isatty", None)
         self.live = live if live is not None else bool(callable(isatty) and isatty())
-        self._client: Any = None
+        self._client: DriveClient | None = None
         self._run = ""
         self._last_draw = 0.0
         self._line_open = False
@@ -124,7 +126,7 @@ class StderrProgress:
             self.stream.flush()
             self._line_open = True
 
-    def attach_client(self, client: Any) -> None:
+    def attach_client(self, client: DriveClient | None) -> None:
         self._client = client
 
     def message(self, text: str) -> None:
