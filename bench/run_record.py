@@ -214,7 +214,7 @@ class RunRecord:
         scored: ScoredRun,
         *,
         repeat_index: int | None = None,
-        recording: Any | None = None,
+        recording: Recording | None = None,
     ) -> RunRecord:
         """A record of ``scored`` (the score of the recording at ``path``).
 
@@ -381,7 +381,8 @@ class _RecordingFacts:
     end_drive_us: int | None = None
 
 
-def _read_recording_facts(path: str | Path, recording: Any | None = None) -> _RecordingFacts:
+def _read_recording_facts(path: str | Path,
+                          recording: Recording | None = None) -> _RecordingFacts:
     """Metadata and first/last times of a recording (:class:`bench.recording.reader.Recording`)."""
     if recording is None:
         with Recording.open(path) as opened:
@@ -389,7 +390,7 @@ def _read_recording_facts(path: str | Path, recording: Any | None = None) -> _Re
     return _facts_of(recording)
 
 
-def _facts_of(recording: Any) -> _RecordingFacts:
+def _facts_of(recording: Recording) -> _RecordingFacts:
     events = list(recording.events())
     drive_times = [int(e.drive_time_us) for e in events if e.drive_time_us is not None]
     start_ns, end_ns = recording.start_ns, recording.end_ns
