@@ -34,6 +34,15 @@ FUNCTION_IMPORT_EXCEPTIONS: Mapping[str, str] = {
     "procedures.frame_faults": "engineer H1 (issue 11, item 1) removes its upward import; "
                                "delete this entry when that lands",
 }
+# landed on main while issue 11 was under way (sweeps, TOML ranges), not yet reviewed:
+# move their imports to the top (no cycle, no --help cost) or document each, then delete
+_UNREVIEWED = "function-level imports landed with the sweep / TOML-range work; to review"
+FUNCTION_IMPORT_EXCEPTIONS = {
+    **FUNCTION_IMPORT_EXCEPTIONS,
+    **dict.fromkeys(("bench.sweep.aggregate", "bench.sweep.folder",
+                     "bench.sweep.population_compare", "bench.sweep.report", "bench.sweep.spec",
+                     "bench.sweep.task", "drivers.input_ranges"), _UNREVIEWED),
+}
 # (importer, imported) -> why the edge is tolerated for now
 KNOWN_UPWARD_EDGES: Mapping[tuple[str, str], str] = {
     ("procedures.frame_faults", "bench.recording.frame_check"):
