@@ -24,7 +24,7 @@ from bench.campaign import recording_name
 from bench.cli import cli
 from bench.exit_codes import ExitCode
 from bench.output_files import MAX_NAME_BYTES, claim_new_file
-from bench.recording import Recording
+from bench.recording.reader import Recording
 from drivers.protocol import Strategy
 
 PROCEDURE = ("--procedure", "phase_step")

@@ -23,8 +23,8 @@ import can
 import pytest
 from rel_support import bench_run, serve_socketcand, stop_process, wait_for_line
 
-from bench.recording import Recording
 from bench.recording.frame_batch import OUT_OF_RANGE_ID
+from bench.recording.reader import Recording
 from bench.recording.writer import RECORDER_WORKERS, Recorder
 from virtual_hw.socketcand_server import SocketcandServer
 
