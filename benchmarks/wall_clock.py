@@ -36,7 +36,7 @@ from pathlib import Path
 
 import can
 
-from bench.recording import Recording
+from bench.recording.reader import Recording
 from drivers.client import LOCKSTEP_BACKSTOP_S, DriveClient
 from drivers.errors import DriverError
 from drivers.protocol import ControlRequest

@@ -31,8 +31,6 @@ LAZY_LOADERS = ("bench.commands.", "bench.pytest_plugin")
 FUNCTION_IMPORT_EXCEPTIONS: Mapping[str, str] = {
     "bench.recording.plotting": "matplotlib's Agg backend is selected before pyplot is "
                                 "imported, and only `bench plot` needs pyplot",
-    "procedures.frame_faults": "engineer H1 (issue 11, item 1) removes its upward import; "
-                               "delete this entry when that lands",
 }
 # landed on main while issue 11 was under way (sweeps, TOML ranges), not yet reviewed:
 # move their imports to the top (no cycle, no --help cost) or document each, then delete
@@ -44,10 +42,7 @@ FUNCTION_IMPORT_EXCEPTIONS = {
                      "bench.sweep.task", "drivers.input_ranges"), _UNREVIEWED),
 }
 # (importer, imported) -> why the edge is tolerated for now
-KNOWN_UPWARD_EDGES: Mapping[tuple[str, str], str] = {
-    ("procedures.frame_faults", "bench.recording.frame_check"):
-        "engineer H1 (issue 11, item 1) replaces it with drivers' classification",
-}
+KNOWN_UPWARD_EDGES: Mapping[tuple[str, str], str] = {}
 
 
 @dataclass(frozen=True)

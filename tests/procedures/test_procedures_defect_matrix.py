@@ -18,8 +18,8 @@ from procedures_defects import DEFECTS, INFORMATIONAL
 
 from bench.cli import cli
 from bench.exit_codes import ExitCode
+from bench.scored_recording import score_file
 from procedures.results import Outcome
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 
 CASES = {**DEFECTS, **INFORMATIONAL}
@@ -44,7 +44,7 @@ def test_defect_fails_exactly_its_measurements(tmp_path: Path, override: str) ->
     expected = CASES[override]
     procedures = sorted({procedure for procedure, _ in expected})
     exit_code, path = _run(tmp_path, override, procedures)
-    run = score_recording(path, load_spec())
+    run = score_file(path, load_spec())
     assert run.reason == "", run.reason
     assert sorted({m.procedure for m in run.measurements}) == procedures
     not_passing = {(m.procedure, m.name): m.outcome for m in run.measurements

@@ -23,11 +23,11 @@ from rel_support import run_procedures
 from bench.recording import schemas
 from bench.recording.reader import Recording
 from bench.recording.writer import Recorder
+from bench.scored_recording import score_file
 from drivers.client import DriveClient
 from drivers.codec import Codec, dbc_path, load_database_string
 from procedures.registry import get_procedure
 from procedures.results import Outcome
-from procedures.scoring import score_recording
 from procedures.spec import load_spec
 from virtual_hw.ideal_model import build_ideal_drive
 from virtual_hw.node import VirtualActuatorNode
@@ -125,7 +125,7 @@ def test_the_reader_and_the_scorer_use_the_attached_protocol(
     repeats = steps[steps > 20_000]
     assert repeats.size > 10
     assert np.median(repeats) == pytest.approx(STATUS_PERIOD_US, abs=1_000)
-    scored = score_recording(path, load_spec())
+    scored = score_file(path, load_spec())
     amplitude = [m for p in scored.procedures for m in p.measurements
                  if m.name == "amplitude_error"]
     assert len(amplitude) == 1
