@@ -22,6 +22,9 @@ import math
 from collections import Counter
 from collections.abc import Mapping, Sequence
 
+from procedures.spec_records import spec_hash
+from virtual_hw.parameters import parameter_hash_of
+
 SPEC_ATTACHMENT_PREFIX = "spec/"  # bench/campaign_run.py attaches the spec file under it
 SPEC_METADATA = "spec"
 VIRTUAL_METADATA = "virtual_actuator"
@@ -70,8 +73,6 @@ def _spec_problems(record: Mapping[str, str] | None,
     if overrides is None:
         return [f"the spec metadata's overrides are not a JSON object of numbers: "
                 f"{(record or {}).get('overrides', '')[:80]!r}"]
-    from procedures.spec_records import spec_hash
-
     name, data = specs[0]
     actual = spec_hash(hashlib.sha256(data).hexdigest(), overrides)
     if actual != recorded:
@@ -110,8 +111,6 @@ def _parameter_problems(record: Mapping[str, str] | None) -> list[str]:
                 f"or its parameters are not valid)"]
     if not isinstance(plain, dict):
         return ["the virtual_actuator metadata's parameters are not a JSON object"]
-    from virtual_hw.parameters import parameter_hash_of
-
     actual = parameter_hash_of(plain)
     if actual != expected:
         return [f"the recorded virtual-actuator parameter hash does not match its "

@@ -17,7 +17,8 @@ import numpy as np
 import numpy.typing as npt
 
 from bench.recording import schemas
-from bench.recording.scan import ChunkMessages, gather_u32, gather_u64
+from bench.recording.scan import gather_u32, gather_u64
+from bench.recording.scan_result import ChunkMessages
 
 _MSG_DATA = 31  # offset of a message's data in its record
 _FRAME_DATA = _MSG_DATA + schemas.RAW_HEADER_SIZE

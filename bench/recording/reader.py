@@ -35,7 +35,8 @@ from bench.recording.events import Event
 from bench.recording.frame_check import CHECK_CODE, USABLE_CODES, classify_recorded
 from bench.recording.integrity import metadata_problems
 from bench.recording.raw_frames import RawFrames, extract_raw_frames
-from bench.recording.scan import ScanResult, describe_truncation, scan
+from bench.recording.scan import describe_truncation, scan
+from bench.recording.scan_result import ScanResult
 from drivers.codec import DRIVE_TIME_SIGNAL, E2E_SIGNALS, Codec, load_database_string
 from drivers.drive_time import place_low_bits, unwrap
 from drivers.e2e import ClassifiedFrames, FrameCheck, FrameStats

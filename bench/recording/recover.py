@@ -27,7 +27,8 @@ from bench.recording.integrity import (
     RECOVERED_PROBLEMS_KEY,
     metadata_problems,
 )
-from bench.recording.scan import ScanResult, describe_truncation, scan
+from bench.recording.scan import describe_truncation, scan
+from bench.recording.scan_result import ScanResult
 
 _MSG_HEAD = struct.Struct("<BQHIQQ")  # opcode, length, channel, sequence, log, publish
 

@@ -23,7 +23,6 @@ import io
 import stat
 import struct
 import zlib
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +34,8 @@ from mcap.records import Attachment, Channel, Chunk, Metadata, Schema
 
 from bench.errors import RecordingError
 from bench.recording.chunk_data import MAX_CHUNK_BYTES_READ, DamagedChunk, inflate
+from bench.recording.scan_result import ChunkMessages, ScanResult
+from bench.recording.summary_check import check_summary
 
 MAGIC = b"\x89MCAP0\r\n"
 # All chunks together may decompress to at most this many times the file's size (the
@@ -50,46 +51,6 @@ _REC = struct.Struct("<BQ")
 _U16 = struct.Struct("<H")
 _CHUNK_TIMES = struct.Struct("<QQ")
 _INDEX_HEAD = struct.Struct("<HI")
-
-
-@dataclass
-class ChunkMessages:
-    """The messages of one chunk (or of the loose top-level messages): buffer + positions."""
-
-    buffer: npt.NDArray[np.uint8]  # the chunk's records, plus 64 zero bytes of padding
-    offsets: npt.NDArray[np.int64]  # record start of each message, in record order
-    channels: npt.NDArray[np.int64]  # channel id of each message
-    start_ns: int
-    end_ns: int
-    raw: bytes = b""  # the chunk's records, uncompressed (for recover)
-
-
-@dataclass
-class ScanResult:
-    path: Path
-    file_size: int
-    schemas: dict[int, Schema] = field(default_factory=dict)
-    channels: dict[int, Channel] = field(default_factory=dict)
-    chunks: list[ChunkMessages] = field(default_factory=list)
-    metadata: list[Metadata] = field(default_factory=list)
-    attachments: list[Attachment] = field(default_factory=list)
-    data_end: bool = False
-    complete: bool = False
-    good_bytes: int = 0  # bytes up to the end of the last complete record
-    lost_span_ns: tuple[int, int] | None = None  # times of a chunk cut by the truncation
-    cut_record: str | None = None
-    warnings: list[str] = field(default_factory=list)
-    # damage found while reading (a score of this file is ERROR with these reasons)
-    integrity_problems: list[str] = field(default_factory=list)
-    damaged_attachments: list[str] = field(default_factory=list)  # names, not used
-    records: list[tuple[int, int, int]] = field(default_factory=list)  # (opcode, start, end)
-    data_end_at: int | None = None  # where the DataEnd record starts
-    footer_at: int | None = None  # where the Footer record starts
-    inflated_bytes: int = 0  # uncompressed bytes of every chunk so far
-
-    @property
-    def missing_bytes(self) -> int:
-        return self.file_size - self.good_bytes
 
 
 def _stream(body: bytes | memoryview) -> ReadDataStream:
@@ -167,8 +128,6 @@ def scan(path: str | Path) -> ScanResult:
     if loose_offsets:
         result.chunks.append(_loose_chunk(bytes(loose), loose_offsets, loose_channels))
     if result.complete:
-        from bench.recording.summary_check import check_summary
-
         try:
             result.integrity_problems.extend(check_summary(result, data))
         except Exception as exc:  # a summary the library cannot parse at all

@@ -15,7 +15,7 @@ import io
 import struct
 import zlib
 from collections import Counter
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from mcap.data_stream import ReadDataStream
@@ -31,8 +31,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-if TYPE_CHECKING:
-    from bench.recording.scan import ScanResult
+from bench.recording.scan_result import ScanResult
 
 _REC_HEAD = 9  # opcode u8 + length u64
 _FOOTER_BODY = 8 + 8 + 4  # summary start, summary offset start, summary CRC
