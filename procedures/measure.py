@@ -49,6 +49,11 @@ from procedures.spec_records import MeasurementSpec, Spec
 from procedures.window import US_PER_S, FloatArray, ForceCommandRecord, IntArray, ProcedureWindow
 
 STEP_PURPOSE = "step"  # the purpose recorded with a step procedure's step command
+# Isolated outlying samples each analysis window's sine fit may leave out (procedures.
+# sine_fit): no single sample that passed every frame check may decide a measurement; two
+# per window so two forged samples a window apart are both left out. The nominal drive
+# has none (its force is smooth at 1 kHz), so its measurements are fitted unchanged.
+OUTLIERS_PER_WINDOW = 2
 SPAN_SLACK_US = 1_000  # a span may overrun the observation by one telemetry period
 
 
@@ -123,6 +128,7 @@ def _fits(judge: Judge, m: MeasurementSpec, start_us: int, end_us: int) -> Windo
         frequency_hz=window.reference.frequency_hz,
         harmonics=m.harmonics, four_parameter=m.four_parameter,
         min_fill=judge.spec.analysis.min_fill, max_gap_us=_us(judge.spec.analysis.max_gap_s),
+        max_outliers=OUTLIERS_PER_WINDOW,
     )
 
 

@@ -38,6 +38,12 @@ itself, rectangular); U = 2 u. On synthetic steps (tests) with time constants 0.
 the error stays within 10 ms at 5 N RMS noise (amplitude, frequency) and 8 N (phase);
 timing jitter grows in proportion to noise / band.
 
+No single sample decides an estimate: the scorer's sliding fits leave out up to
+``max_outliers`` isolated outlying samples per window (:mod:`procedures.sine_fit`, e.g. a
+forged frame within the physical bounds, which would otherwise push the windows holding
+it out of a settling band, 1.6 s late), and every estimate reports how many distinct
+samples its windows left out (``details["outlier_samples"]`` and a note in ``reason``).
+
 Steady state: the mean of the metric over the stated span, from windows whose centres lie
 in it. The standard uncertainty of the mean is sqrt(max(s^2, mean(u_k^2)) / n_eff) with s
 the spread of the window values, u_k their fit uncertainties and n_eff = span / window
@@ -112,6 +118,21 @@ def _mean(values: npt.NDArray[np.float64], metric: Metric) -> float:
     return float(np.mean(values))
 
 
+def _outlier_note(fits: WindowFits) -> tuple[str, dict[str, float]]:
+    """What the fits of ``fits`` left out as outlying samples: a note and details."""
+    times = fits.outlier_time_us
+    if times.size == 0:
+        return "", {}
+    at = ", ".join(f"{t / US_PER_S:.3f}" for t in times[:3].tolist())
+    more = " ..." if times.size > 3 else ""
+    return (f"{times.size} outlying sample(s) left out of the sine fits (at {at}{more} s)",
+            {"outlier_samples": float(times.size)})
+
+
+def _joined(*notes: str) -> str:
+    return "; ".join(n for n in notes if n)
+
+
 def _span_problem(fits: WindowFits, start_us: int, end_us: int, what: str) -> str:
     if len(fits) == 0:
         return (f"no complete {fits.window_s:g} s analysis window fits in the {what} "
@@ -148,8 +169,10 @@ def steady_state(
     u_mean = math.sqrt(max(s2, float(np.mean(unc**2))) / n_eff)
     error = float(_deviation(np.array([mean]), target, metric)[0])
     scale = 100.0 / abs(target) if relative else 1.0
-    return Estimate(True, error * scale, COVERAGE_FACTOR * u_mean * scale, "", {
-        "mean": mean, "target": target, "std": math.sqrt(s2), "n_windows": float(values.size)})
+    note, extra = _outlier_note(sel)
+    return Estimate(True, error * scale, COVERAGE_FACTOR * u_mean * scale, note, {
+        "mean": mean, "target": target, "std": math.sqrt(s2), "n_windows": float(values.size),
+        **extra})
 
 
 def frequency_error(fits: WindowFits, *, start_us: int, end_us: int,
@@ -216,6 +239,9 @@ def settling_time(
     dev = np.where(unfitted | ~np.isfinite(dev), np.inf, dev)
     note = (f"{int(np.count_nonzero(unfitted))} analysis window(s) did not converge and "
             f"count as outside the band" if np.any(unfitted) else "")
+    outlier_note, outlier_details = _outlier_note(sel)
+    note = _joined(note, outlier_note)
+    details.update(outlier_details)
     outside = np.flatnonzero(dev > band_half_width)
     hop = fits.hop_s
     u_quant = hop / math.sqrt(12.0)
@@ -302,10 +328,11 @@ def max_amplitude(fits: WindowFits, *, start_us: int, end_us: int) -> Estimate:
     if problem:
         return Estimate.failed(problem)
     k = int(np.argmax(sel.amplitude))
+    note, extra = _outlier_note(sel)
     return Estimate(True, float(sel.amplitude[k]), COVERAGE_FACTOR * float(sel.amplitude_u[k]),
-                    "", {"at_us": float(sel.center_us[k]),
-                         "mean": float(np.mean(sel.amplitude)),
-                         "n_windows": float(len(sel))})
+                    note, {"at_us": float(sel.center_us[k]),
+                           "mean": float(np.mean(sel.amplitude)),
+                           "n_windows": float(len(sel)), **extra})
 
 
 def peak_abs(

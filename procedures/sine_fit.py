@@ -20,6 +20,20 @@ Samples need not be uniform: windows are padded to a common length and a mask
 removes the padding, so dropped frames just leave fewer rows in the least-squares
 problem.
 
+Outlier rejection (an extension; ``max_outliers`` > 0): no single sample may decide a
+window's estimates. A sample that passes every plausibility check of the link
+(drivers/plausibility.py) can still be wrong (a forged frame within the physical
+bounds): it pulls the least-squares fit by about 2 |error| / n and can push one window
+out of a settling band. After the fit, the sample whose residual stands out most from
+its neighbours' (the spike ``d = r_i - mean(r_i-1, r_i+1)``) is left out and the window
+refitted, while that spike exceeds :data:`OUTLIER_SPIKE_SIGMAS` robust standard
+deviations of the window's spikes (1.4826 x their median magnitude) and is at least
+:data:`OUTLIER_ISOLATION` times the difference of the neighbours' residuals (an isolated
+sample; at a step or a fast transient in the residuals the neighbours disagree by twice
+the spike, and the sample is kept), up to ``max_outliers`` samples per window.
+A window without such a sample is fitted exactly as without the option (bit-identical);
+``BatchFit.rejected`` marks the samples left out.
+
 Uncertainty model (standard uncertainties, coverage k = 1; callers expand with k = 2):
 the parameter covariance is ``s^2 (J^T J)^-1`` with ``s^2 = RSS / (n - p)`` from the
 residuals of the window and ``J`` the Jacobian at the solution. This assumes white
@@ -30,7 +44,9 @@ which is the conservative direction. Amplitude and phase uncertainties follow fr
 
 from __future__ import annotations
 
+import dataclasses
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -47,6 +63,13 @@ TWO_PI = 2.0 * math.pi
 # does not fit (a window straddling a step), hence the generous iteration cap.
 PHASE_STEP_TOLERANCE_RAD = 1e-7
 DEFAULT_MAX_ITERATIONS = 30
+# Outlier rejection (see the module docstring). 8 robust sigmas: white noise never gets
+# there (~1e-15 per sample); a sample just below it moves a 100-sample window's amplitude
+# by < 0.2 sigma of the noise. Isolation 1.5: around a spike the neighbours agree (within
+# the noise), around a step in the residuals they differ by twice the spike (ratio 0.5).
+OUTLIER_SPIKE_SIGMAS = 60.0
+OUTLIER_ISOLATION = 1.5
+MAD_TO_SIGMA = 1.4826
 
 
 @dataclass(frozen=True)
@@ -70,6 +93,7 @@ class BatchFit:
     n_samples: IntArray
     iterations: IntArray
     converged: BoolArray
+    rejected: BoolArray | None = None  # (B, L): samples left out as outliers (max_outliers)
 
 
 def _design(
@@ -147,6 +171,7 @@ def fit_batch(
     four_parameter: bool = True,
     max_iterations: int = DEFAULT_MAX_ITERATIONS,
     max_frequency_shift_hz: FloatArray | float | None = None,
+    max_outliers: int = 0,
 ) -> BatchFit:
     """Sine fits of ``B`` windows given as padded (B, L) arrays.
 
@@ -154,11 +179,118 @@ def fit_batch(
     marks real samples (padding is False), ``initial_frequency_hz`` (B,) is the
     frequency of the three-parameter start (the commanded frequency, an FFT peak ...).
     A four-parameter fit whose frequency moves more than ``max_frequency_shift_hz``
-    from its start (default: 1 / window span) is reported as not converged.
+    from its start (default: 1 / window span) is reported as not converged. With
+    ``max_outliers`` > 0, up to that many isolated outlying samples per window are left
+    out and the window refitted (module docstring); ``rejected`` marks them.
     """
+    m = np.asarray(mask, dtype=bool)
+    shift = (None if max_frequency_shift_hz is None else np.broadcast_to(
+        np.asarray(max_frequency_shift_hz, dtype=np.float64), m.shape[:1]))
     tau = np.asarray(tau_s, dtype=np.float64)
     x = np.asarray(values, dtype=np.float64)
-    m = np.asarray(mask, dtype=bool)
+    f0 = np.asarray(initial_frequency_hz, dtype=np.float64).reshape(m.shape[0])
+
+    def fit_windows(rows: IntArray | slice, keep: BoolArray) -> tuple[BatchFit, FloatArray]:
+        return _fit_batch(tau[rows], x[rows], keep, f0[rows], harmonics=harmonics,
+                          four_parameter=four_parameter, max_iterations=max_iterations,
+                          max_frequency_shift_hz=None if shift is None else shift[rows])
+
+    fit, resid = fit_windows(slice(None), m)
+    if max_outliers <= 0:
+        return fit
+    rejected = np.zeros(m.shape, dtype=bool)
+    for _ in range(max_outliers):
+        window, lane = _isolated_outliers(resid, m & ~rejected, fit.n_samples > 8)
+        if window.size == 0:
+            break
+        rejected[window, lane] = True
+        sub, sub_resid = fit_windows(window, m[window] & ~rejected[window])
+        fit = _replace_windows(fit, window, sub)
+        resid[window] = sub_resid
+    return dataclasses.replace(fit, rejected=rejected)
+
+
+def _isolated_outliers(resid: FloatArray, mask: BoolArray, eligible: BoolArray
+                       ) -> tuple[IntArray, IntArray]:
+    """(window, lane) of the most isolated outlying sample of each window that has one.
+
+    Spike of a sample: its residual minus the mean of its two neighbours' (the first and
+    last sample: minus its one neighbour's); it is isolated when the neighbours agree
+    with each other (the difference of the two, or of the one and the next) to well
+    within the spike: a step or a smooth transient in the residuals is not.
+    """
+    nb, nl = resid.shape
+    rows = np.arange(nb)[:, None]
+    prev = _neighbour(mask, -1)
+    nxt = _neighbour(mask, +1)
+    prev2 = np.take_along_axis(prev, np.maximum(prev, 0), axis=1)
+    prev2 = np.where(prev >= 0, prev2, -1)
+    nxt2 = np.take_along_axis(nxt, np.minimum(nxt, nl - 1), axis=1)
+    nxt2 = np.where(nxt < nl, nxt2, nl)
+
+    def at(index: IntArray) -> FloatArray:
+        return np.asarray(resid[rows, np.clip(index, 0, nl - 1)])
+
+    has_prev, has_next = prev >= 0, nxt < nl
+    both = has_prev & has_next
+    spike = np.where(both, resid - (at(prev) + at(nxt)) / 2.0,
+                     np.where(has_next, resid - at(nxt), resid - at(prev)))
+    agree = np.where(both, at(prev) - at(nxt),
+                     np.where(has_next, np.where(nxt2 < nl, at(nxt) - at(nxt2), np.inf),
+                              np.where(prev2 >= 0, at(prev) - at(prev2), np.inf)))
+    spike = np.where(mask & (has_prev | has_next), np.abs(spike), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN rows: no candidate
+        scale = MAD_TO_SIGMA * np.nanmedian(spike, axis=1)
+    # candidates: isolated samples only (next to a spike, a neighbour's one-sided spike is
+    # as large, but its own neighbours disagree by as much)
+    isolated = np.nan_to_num(np.where(spike >= OUTLIER_ISOLATION * np.abs(agree), spike, -1.0),
+                             nan=-1.0)
+    lane = np.argmax(isolated, axis=1)
+    top = isolated[rows[:, 0], lane]
+    outlier = eligible & np.isfinite(scale) & (top > OUTLIER_SPIKE_SIGMAS * scale)
+    window = np.flatnonzero(outlier)
+    return window, lane[window]
+
+
+def _neighbour(mask: BoolArray, direction: int) -> IntArray:
+    """Lane of the nearest real sample before (-1) or after (+1) each lane; -1 / L if none."""
+    nb, nl = mask.shape
+    lanes = np.broadcast_to(np.arange(nl), (nb, nl))
+    out = np.full((nb, nl), -1 if direction < 0 else nl, dtype=np.int64)
+    if direction < 0:
+        seen = np.maximum.accumulate(np.where(mask, lanes, -1), axis=1)
+        out[:, 1:] = seen[:, :-1]
+    else:
+        seen = np.minimum.accumulate(np.where(mask, lanes, nl)[:, ::-1], axis=1)[:, ::-1]
+        out[:, :-1] = seen[:, 1:]
+    return out
+
+
+def _replace_windows(fit: BatchFit, window: IntArray, sub: BatchFit) -> BatchFit:
+    """``fit`` with the windows ``window`` taken from ``sub`` (fitted in that order)."""
+    out: dict[str, FloatArray] = {}
+    for item in dataclasses.fields(fit):
+        if item.name == "rejected":
+            continue
+        column = np.array(getattr(fit, item.name), copy=True)
+        column[window] = getattr(sub, item.name)
+        out[item.name] = column
+    return BatchFit(**out)  # type: ignore[arg-type]
+
+
+def _fit_batch(
+    tau: FloatArray,
+    x: FloatArray,
+    m: BoolArray,
+    initial_frequency_hz: FloatArray,
+    *,
+    harmonics: tuple[int, ...],
+    four_parameter: bool,
+    max_iterations: int,
+    max_frequency_shift_hz: FloatArray | None,
+) -> tuple[BatchFit, FloatArray]:
+    """:func:`fit_batch` without outlier rejection; also returns the residuals (B, L)."""
     nb = tau.shape[0]
     harmonics = tuple(sorted({int(h) for h in harmonics if int(h) >= 2}))
     w = m.astype(np.float64)
@@ -232,7 +364,7 @@ def fit_batch(
         n_samples=n,
         iterations=iterations,
         converged=converged & enough & finite,
-    )
+    ), np.where(m, resid, 0.0)
 
 
 @dataclass(frozen=True)

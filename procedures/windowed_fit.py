@@ -100,6 +100,10 @@ class WindowFits:
     status: IntArray
     window_s: float
     hop_s: float
+    # samples left out of the fits as isolated outliers (procedures.sine_fit, max_outliers):
+    # per window, and the distinct drive times of those samples (sorted)
+    n_outliers: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    outlier_time_us: IntArray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
 
     @property
     def ok(self) -> BoolArray:
@@ -130,8 +134,15 @@ class WindowFits:
         """Windows whose centre lies in [start_us, end_us]."""
         keep = (self.center_us >= start_us) & (self.center_us <= end_us)
         arrays = {f.name: getattr(self, f.name)[keep] for f in dataclasses.fields(self)
-                  if f.name not in ("window_s", "hop_s")}
-        return WindowFits(window_s=self.window_s, hop_s=self.hop_s, **arrays)
+                  if f.name not in ("window_s", "hop_s", "n_outliers", "outlier_time_us")}
+        outliers = self.n_outliers[keep] if self.n_outliers.size else self.n_outliers
+        half = round(self.window_s * US_PER_S) // 2  # a sample is in windows within W/2
+        times = self.outlier_time_us
+        used = np.zeros(times.shape[0], dtype=bool)
+        for center in self.center_us[keep][outliers > 0].tolist():
+            used |= (times >= center - half) & (times < center + half)
+        return WindowFits(window_s=self.window_s, hop_s=self.hop_s, n_outliers=outliers,
+                          outlier_time_us=times[used], **arrays)
 
     def problems(self) -> str:
         """One line describing the unusable windows ('' if all are usable)."""
@@ -225,6 +236,7 @@ def sliding_sine_fit(
     sample_period_us: int | None = None,
     min_fill: float = 0.8,
     max_gap_us: int = 20_000,
+    max_outliers: int = 0,
 ) -> WindowFits:
     """Sine fits of windows of ``window_s`` every ``hop_s`` over [start_us, end_us].
 
@@ -234,7 +246,9 @@ def sliding_sine_fit(
     reference's mean frequency over the window. A window is unusable if it holds fewer
     than ``min_fill`` of the expected samples (period ``sample_period_us``, default the
     record's median spacing), has a hole longer than ``max_gap_us`` (edges included),
-    or its fit does not converge.
+    or its fit does not converge. ``max_outliers``: isolated outlying samples each
+    window's fit may leave out (:func:`procedures.sine_fit.fit_batch`); their count per
+    window and their drive times are in the result.
     """
     if not (window_s > 0 and hop_s > 0 and math.isfinite(window_s) and math.isfinite(hop_s)):
         raise SignalAnalysisError(f"expected positive window and hop lengths, but got "
@@ -291,6 +305,8 @@ def sliding_sine_fit(
         "amplitude", "phase_rad", "frequency_hz", "offset", "residual_rms", "amplitude_u",
         "phase_u_rad", "frequency_u_hz", "offset_u")}
     todo = np.flatnonzero(status == WINDOW_OK)
+    n_outliers = np.zeros(nw, dtype=np.int64)
+    outlier_index: list[IntArray] = []
     if todo.size:
         width = int(n[todo].max())
         per_block = max(1, _BLOCK_SAMPLES // max(width, 1))
@@ -302,14 +318,20 @@ def sliding_sine_fit(
             gather = np.minimum(gather, t.size - 1)
             tau = (t[gather] - centers[idx, None]) / US_PER_S
             fit = fit_batch(tau, x[gather], mask, f0[idx], harmonics=harmonics,
-                            four_parameter=four_parameter)
+                            four_parameter=four_parameter, max_outliers=max_outliers)
             for k in out:
                 out[k][idx] = getattr(fit, k)
+            if fit.rejected is not None and fit.rejected.any():
+                n_outliers[idx] = fit.rejected.sum(axis=1)
+                outlier_index.append(gather[fit.rejected])
             status[idx[~fit.converged]] = WINDOW_NO_FIT
     if ref_fn is not None:
         out["phase_rad"] = wrap_phase(out["phase_rad"] - ref_center)
+    outlier_time = (np.unique(t[np.concatenate(outlier_index)]) if outlier_index
+                    else np.zeros(0, dtype=np.int64))
     return WindowFits(center_us=centers, n_samples=n, max_gap_us=gap.astype(np.int64),
                       status=status, window_s=win_us / US_PER_S, hop_s=hop_us / US_PER_S,
+                      n_outliers=n_outliers, outlier_time_us=outlier_time.astype(np.int64),
                       **out)
 
 
