@@ -124,7 +124,7 @@ class DriveClient:
         self.progress = progress
 
         self._transmitter = Transmitter(self.codec)
-        self._rx = ReceiveSide(self.codec, clock, history_s)
+        self._rx = ReceiveSide(self.codec, clock, history_s, limits)
         self._cond = self._rx.cond  # guards the receive side's state and the commands below
         self._tx_lock = threading.Lock()
         # every bus.send of this client, the heartbeat's included: python-can buses are not

@@ -44,6 +44,7 @@ from drivers.e2e import (
     next_counter,
 )
 from drivers.errors import ProtocolError
+from drivers.plausibility import StreamChecker, StreamRule, count_reasons
 from drivers.row_codec import MessageRows, raw_field_rows
 from drivers.scalar_codec import ScalarMessageCodec
 from drivers.signal_layout import (
@@ -371,12 +372,20 @@ class Transmitter:
 
 
 class Receiver:
-    """Checks every received frame (ID, length, CRC, counter) and counts outcomes."""
+    """Checks every received frame (ID, length, CRC, counter) and counts outcomes.
 
-    def __init__(self, codec: Codec) -> None:
+    With ``plausibility`` (:func:`drivers.plausibility.stream_rules`), frames of those
+    messages also pass the plausibility rules, together with their counter
+    (:mod:`drivers.plausibility`); a frame that breaks one is IMPLAUSIBLE, counted with
+    its sub-reason (``per_message[name]["implausible_..."]``) and never handed out.
+    """
+
+    def __init__(self, codec: Codec,
+                 plausibility: Mapping[int, StreamRule] | None = None) -> None:
         self.codec = codec
         self.stats = FrameStats()
         self._trackers: dict[int, CounterTracker] = {}
+        self._plausible = StreamChecker(plausibility or {})
 
     def receive(self, msg: can.Message) -> ReceivedFrame:
         data = bytes(msg.data)
@@ -385,10 +394,19 @@ class Receiver:
         message = self.codec.message_by_id(frame_id) if check is not FrameCheck.UNKNOWN_ID else None
         name = message.name if message is not None else f"0x{frame_id:03X}"
         lost = 0
-        if check is FrameCheck.OK:
+        signals = None
+        if check is FrameCheck.OK and self._plausible.has_rule(frame_id):
+            signals = self.codec.decode(frame_id, data)
+            check, lost, reason = self._plausible.check(frame_id, counter_of(data), signals)
+            if reason is not None:
+                self.stats.add_reason(name, reason.key, 1)
+        elif check is FrameCheck.OK:
             tracker = self._trackers.setdefault(frame_id, CounterTracker())
             check, lost = tracker.check(counter_of(data))
-        signals = self.codec.decode(frame_id, data) if check.usable else None
+        if not check.usable:
+            signals = None
+        elif signals is None:
+            signals = self.codec.decode(frame_id, data)
         self.stats.add(name, check, 1, lost)
         return ReceivedFrame(name=name, frame_id=frame_id, timestamp=float(msg.timestamp),
                              check=check, lost_before=lost, signals=signals, data=data)
@@ -397,8 +415,8 @@ class Receiver:
         """:meth:`receive` for ``(n, dlc)`` frames of one message, in arrival order, at once.
 
         The rows must be standard-ID frames of a DBC message with its exact length
-        (frames that are not go through :meth:`receive`). CRC, counters and stats are
-        identical to receiving the frames one by one; values come from
+        (frames that are not go through :meth:`receive`). CRC, counters, plausibility and
+        stats are identical to receiving the frames one by one; values come from
         :meth:`Codec.decode_rows` (the same arithmetic as the scalar decode).
         """
         message = self.codec.message_by_id(frame_id)
@@ -410,11 +428,17 @@ class Receiver:
         usable = np.zeros(n, dtype=bool)
         lost = np.zeros(n, dtype=np.int64)
         good = np.flatnonzero(crc_ok)
-        tracker = self._trackers.setdefault(frame_id, CounterTracker())
-        codes, good_lost = check_counter_rows(tracker, columns[COUNTER_SIGNAL][good])
+        stats = self.stats
+        if self._plausible.has_rule(frame_id):
+            checked = self._plausible.check_rows(frame_id, columns[COUNTER_SIGNAL][good],
+                                                 {k: v[good] for k, v in columns.items()})
+            codes, good_lost = checked.codes, checked.lost
+            count_reasons(stats, name, checked.reasons)
+        else:
+            tracker = self._trackers.setdefault(frame_id, CounterTracker())
+            codes, good_lost = check_counter_rows(tracker, columns[COUNTER_SIGNAL][good])
         usable[good] = np.isin(codes, USABLE_CODES)
         lost[good] = good_lost
-        stats = self.stats
         stats.add(name, FrameCheck.BAD_CRC, n - int(good.shape[0]))
         for code, times in enumerate(np.bincount(codes, minlength=len(FRAME_CHECKS)).tolist()):
             stats.add(name, FRAME_CHECKS[code], times)

@@ -181,6 +181,7 @@ class FrameCheck(enum.Enum):
     BAD_CRC = "bad_crc"
     WRONG_LENGTH = "wrong_length"
     UNKNOWN_ID = "unknown_id"
+    IMPLAUSIBLE = "implausible"  # passed CRC and counter, cannot come from a real drive
 
     @property
     def usable(self) -> bool:
@@ -243,6 +244,17 @@ class FrameStats:
         per = self.per_message.setdefault(message, {})
         per[stat] = per.get(stat, 0) + times
 
+    def add_reason(self, message: str, reason: str, times: int) -> None:
+        """Add ``times`` to the sub-reason count ``reason`` of ``message`` (per message
+        only, e.g. ``implausible_time_off_cycle`` of drivers/plausibility.py: the outcome
+        itself is counted under its stat name by :meth:`add`)."""
+        if not times:
+            return
+        if reason in self.totals:
+            raise ValueError(f"expected a sub-reason, but got the stat name {reason!r}")
+        per = self.per_message.setdefault(message, {})
+        per[reason] = per.get(reason, 0) + times
+
     def count(self, stat: str) -> int:
         """The total of ``stat`` (one of :data:`STAT_NAMES`)."""
         return self.totals[stat]
@@ -276,6 +288,10 @@ class FrameStats:
         return self.totals[FrameCheck.UNKNOWN_ID.stat_name]
 
     @property
+    def implausible(self) -> int:
+        return self.totals[FrameCheck.IMPLAUSIBLE.stat_name]
+
+    @property
     def errors(self) -> int:
         """Frames that were refused (not counting the lost ones, which never arrived)."""
         return sum(self.totals[name] for name in STAT_NAMES[2:])
@@ -289,7 +305,9 @@ class ClassifiedFrames:
     """Per-frame E2E outcomes of a sequence of frames (e.g. a recording), as aligned arrays.
 
     ``code`` indexes :data:`FRAME_CHECKS` (:data:`SKIPPED`: error and remote frames, not
-    classified); ``lost_before`` is the number of frames lost before each one.
+    classified); ``lost_before`` is the number of frames lost before each one;
+    ``implausible_reason`` the :class:`drivers.plausibility.Implausible` code of each
+    IMPLAUSIBLE frame (-1 for the others; ``None``: no plausibility rules were applied).
     """
 
     frame_id: npt.NDArray[np.int64]
@@ -297,6 +315,7 @@ class ClassifiedFrames:
     code: npt.NDArray[np.int8]
     lost_before: npt.NDArray[np.int64]
     log_time_ns: npt.NDArray[np.int64]
+    implausible_reason: npt.NDArray[np.int64] | None = None
 
     def __len__(self) -> int:
         return int(self.frame_id.shape[0])

@@ -33,6 +33,8 @@ import can
 from drivers.codec import Codec, Receiver
 from drivers.drive_records import Ack, DriveStatusValues, enum_or_int
 from drivers.drive_time import extend_u32
+from drivers.limits import CommandLimits
+from drivers.plausibility import stream_rules
 from drivers.protocol import CommandKind, CommandResult, DriveState, Strategy
 from drivers.telemetry_batch import TelemetryBatch
 from drivers.telemetry_buffer import DEFAULT_CYCLE_TIMES_US, TelemetryStore
@@ -68,9 +70,11 @@ class ReceiveSide:
     State is guarded by :attr:`cond`; methods named ``*_locked`` expect it held.
     """
 
-    def __init__(self, codec: Codec, clock: str, history_s: float) -> None:
+    def __init__(self, codec: Codec, clock: str, history_s: float,
+                 limits: CommandLimits | None = None) -> None:
         self.codec = codec
-        self.receiver = Receiver(codec)
+        # frames of the drive's streams must also be plausible (drivers/plausibility.py)
+        self.receiver = Receiver(codec, stream_rules(codec, limits))
         self.store = TelemetryStore(history_s, {name: codec.cycle_time_us(name)
                                                 for name in DEFAULT_CYCLE_TIMES_US})
         self.batch = TelemetryBatch(codec, self.receiver, self.store)

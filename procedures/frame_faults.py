@@ -6,7 +6,10 @@ counter; the rules of :mod:`drivers.e2e`) and hands out values of usable frames 
 This module takes those outcomes of the frames *received from the drive* and keeps, in
 drive time:
 
-* the *rejected* frames: bad CRC, wrong length, repeated, out of order. Their values
+* the *rejected* frames: every outcome of :class:`drivers.e2e.FrameCheck` that is not
+  usable (repeated, out of order, bad CRC, wrong length, and implausible: passed CRC and
+  counter, but cannot come from a real drive, counted by the rule it broke:
+  :mod:`drivers.plausibility`), except an unknown ID (below). Their values
   never reach a measurement; a burst of them in a measured span (more than the spec's
   ``[analysis] max_rejected_frames``) makes the span's measurements ERROR, fewer are
   reported in the measurement's reason and details;
@@ -32,15 +35,34 @@ import numpy as np
 import numpy.typing as npt
 
 from drivers.codec import Codec, classify_messages
-from drivers.e2e import CHECK_CODE, SKIPPED, ClassifiedFrames, FrameCheck, FrameStats
+from drivers.e2e import (
+    CHECK_CODE,
+    FRAME_CHECKS,
+    SKIPPED,
+    ClassifiedFrames,
+    FrameCheck,
+    FrameStats,
+)
+from drivers.plausibility import NO_REASON, Implausible
 
 IntArray = npt.NDArray[np.int64]
 
-REJECTED_CHECKS: tuple[FrameCheck, ...] = (
-    FrameCheck.BAD_CRC, FrameCheck.WRONG_LENGTH, FrameCheck.REPEATED, FrameCheck.OUT_OF_ORDER,
-)
-REJECTED_LABELS: tuple[str, ...] = ("bad CRC", "wrong length", "repeated", "out of order")
-_DETAIL_KEYS: tuple[str, ...] = ("bad_crc", "wrong_length", "repeated", "out_of_order")
+# frames from the drive whose values are refused: every outcome that is not usable, except
+# an ID outside the DBC (it carries no data of any span), in FrameCheck's order
+REJECTED_CHECKS: tuple[FrameCheck, ...] = tuple(
+    c for c in FRAME_CHECKS if not c.usable and c is not FrameCheck.UNKNOWN_ID)
+# the kinds counted per span: one per rejected outcome, implausible frames one per rule
+REJECTED_KINDS: tuple[tuple[FrameCheck, Implausible | None], ...] = tuple(
+    kind for check in REJECTED_CHECKS for kind in (
+        [(check, reason) for reason in Implausible] if check is FrameCheck.IMPLAUSIBLE
+        else [(check, None)]))
+_CHECK_LABELS = {FrameCheck.BAD_CRC: "bad CRC"}  # the others: their value in words
+REJECTED_LABELS: tuple[str, ...] = tuple(
+    f"implausible: {reason.label}" if reason is not None
+    else _CHECK_LABELS.get(check, check.value.replace("_", " "))
+    for check, reason in REJECTED_KINDS)
+_DETAIL_KEYS: tuple[str, ...] = tuple(
+    reason.key if reason is not None else check.stat_name for check, reason in REJECTED_KINDS)
 
 
 def _empty() -> IntArray:
@@ -52,7 +74,7 @@ class FrameFaults:
     """Rejected and lost frames from the drive, in (approximate) drive time, sorted."""
 
     rejected_time_us: IntArray
-    rejected_kind: IntArray  # index into REJECTED_CHECKS
+    rejected_kind: IntArray  # index into REJECTED_KINDS
     lost_time_us: IntArray  # drive time of the frame after each counter jump
     lost_count: IntArray  # frames lost before it (a lower bound after a long hole)
     lost_frame_id: IntArray  # CAN ID of the stream that jumped
@@ -63,10 +85,15 @@ class FrameFaults:
 
     @classmethod
     def from_times(cls, rejected_time_us: npt.ArrayLike,
-                   kind: FrameCheck = FrameCheck.BAD_CRC) -> FrameFaults:
-        """Rejected frames of one kind at the given drive times (for building windows)."""
+                   kind: FrameCheck = FrameCheck.BAD_CRC,
+                   reason: Implausible | None = None) -> FrameFaults:
+        """Rejected frames of one kind (``reason``: the rule an IMPLAUSIBLE one broke) at
+        the given drive times (for building windows)."""
+        if (kind, reason) not in REJECTED_KINDS:
+            raise ValueError(f"expected a rejected kind ({', '.join(REJECTED_LABELS)}), "
+                             f"but got {kind.name} {reason.name if reason else ''}".rstrip())
         times = np.sort(np.asarray(rejected_time_us, dtype=np.int64))
-        kinds = np.full(times.shape[0], REJECTED_CHECKS.index(kind), dtype=np.int64)
+        kinds = np.full(times.shape[0], REJECTED_KINDS.index((kind, reason)), dtype=np.int64)
         return cls(times, kinds, _empty(), _empty(), _empty())
 
     def between(self, start_us: int, end_us: int) -> FrameFaults:
@@ -77,10 +104,15 @@ class FrameFaults:
                            self.lost_time_us[lo], self.lost_count[lo], self.lost_frame_id[lo])
 
     def rejected_counts(self, start_us: int, end_us: int) -> tuple[int, ...]:
-        """Rejected frames in [start_us, end_us), per kind of :data:`REJECTED_CHECKS`."""
+        """Rejected frames in [start_us, end_us), per kind of :data:`REJECTED_KINDS`."""
         inside = (self.rejected_time_us >= start_us) & (self.rejected_time_us < end_us)
-        tally = np.bincount(self.rejected_kind[inside], minlength=len(REJECTED_CHECKS))
-        return tuple(int(v) for v in tally[: len(REJECTED_CHECKS)])
+        tally = np.bincount(self.rejected_kind[inside], minlength=len(REJECTED_KINDS))
+        return tuple(int(v) for v in tally[: len(REJECTED_KINDS)])
+
+    def rejected_times(self, start_us: int, end_us: int) -> IntArray:
+        """(Approximate) drive times of the rejected frames in [start_us, end_us)."""
+        inside = (self.rejected_time_us >= start_us) & (self.rejected_time_us < end_us)
+        return self.rejected_time_us[inside]
 
     def lost_between(self, start_us: int, end_us: int, frame_id: int | None = None) -> int:
         """Frames lost (counter jumps) with the next frame in [start_us, end_us]."""
@@ -91,7 +123,7 @@ class FrameFaults:
 
 
 def describe_counts(counts: tuple[int, ...]) -> str:
-    """``"bad CRC 3, repeated 1"`` for per-kind counts of :data:`REJECTED_CHECKS`."""
+    """``"repeated 1, bad CRC 3"`` for per-kind counts of :data:`REJECTED_KINDS`."""
     return ", ".join(f"{label} {n}" for label, n in zip(REJECTED_LABELS, counts, strict=True)
                      if n)
 
@@ -133,8 +165,7 @@ def frame_faults_of(recording: FrameRecording, force_log_ns: IntArray,
     stats = recording.frame_stats.get("rx")
     if stats is None or force_log_ns.size == 0:
         return FrameFaults.empty()
-    if stats.bad_crc + stats.wrong_length + stats.repeated + stats.out_of_order \
-            + stats.lost == 0:
+    if stats.lost + sum(stats.count(c.stat_name) for c in REJECTED_CHECKS) == 0:
         return FrameFaults.empty()
     rx = _rx_checks(recording)
     order = np.argsort(force_log_ns, kind="stable")
@@ -144,13 +175,15 @@ def frame_faults_of(recording: FrameRecording, force_log_ns: IntArray,
         pos = np.searchsorted(ref_log, log_ns, side="right") - 1
         return ref_drive[np.clip(pos, 0, None)].astype(np.int64)
 
-    codes = np.array([CHECK_CODE[c] for c in REJECTED_CHECKS], dtype=np.int64)
     check = rx.code.astype(np.int64)
-    rejected = np.isin(check, codes)
+    rejected = np.isin(check, [CHECK_CODE[c] for c in REJECTED_CHECKS])
     r_time = place(rx.log_time_ns[rejected])
-    kind_of = np.full(len(CHECK_CODE), -1, dtype=np.int64)  # FrameCheck code -> kind
-    kind_of[codes] = np.arange(codes.size)
-    r_kind = kind_of[check[rejected]]
+    kind_of = np.full(len(CHECK_CODE), -1, dtype=np.int64)  # FrameCheck code -> (first) kind
+    for kind, (c, _) in reversed(list(enumerate(REJECTED_KINDS))):
+        kind_of[CHECK_CODE[c]] = kind
+    reason = (np.full(check.shape[0], NO_REASON, dtype=np.int64)
+              if rx.implausible_reason is None else rx.implausible_reason)
+    r_kind = kind_of[check[rejected]] + np.maximum(reason[rejected], 0)  # + the rule broken
     jumped = rx.lost_before > 0
     l_time = place(rx.log_time_ns[jumped])
     ro, lo = np.argsort(r_time, kind="stable"), np.argsort(l_time, kind="stable")
@@ -170,6 +203,8 @@ def _rx_checks(recording: FrameRecording) -> ClassifiedFrames:
     else:
         checks = classify_messages(recording.codec, recording.frames())
     sel = np.asarray(checks.is_rx, dtype=bool) & (checks.code != SKIPPED)
+    reason = checks.implausible_reason
     return ClassifiedFrames(frame_id=checks.frame_id[sel], is_rx=checks.is_rx[sel],
                             code=checks.code[sel], lost_before=checks.lost_before[sel],
-                            log_time_ns=checks.log_time_ns[sel])
+                            log_time_ns=checks.log_time_ns[sel],
+                            implausible_reason=None if reason is None else reason[sel])

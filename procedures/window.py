@@ -225,8 +225,11 @@ class ProcedureWindow:
         if rejected:
             details["rejected_frames"] = float(rejected)
             details.update(detail_counts(counts))
+            times = self.frame_faults.rejected_times(start_us, end_us)
+            at = ", ".join(f"{t / US_PER_S:.3f}" for t in times[:3].tolist())
             notes.append(f"{rejected} rejected frame(s) ({describe_counts(counts)}) not used, "
-                         f"within the limit of {self.quality.max_rejected_frames} per span")
+                         f"within the limit of {self.quality.max_rejected_frames} per span "
+                         f"(at {at}{' ...' if times.size > 3 else ''} s)")
         if lost:
             details["lost_frames"] = float(lost)
             notes.append(f"{lost} frame(s) lost (counter jumps), no telemetry gap above "

@@ -1,9 +1,10 @@
 """E2E classification of recorded frames, per direction (rx = from the drive).
 
 The same rules as :class:`drivers.codec.Receiver` (ID, length, CRC, then the
-rolling counter per stream), all of them from drivers/ (:meth:`drivers.codec.Codec.check`,
-:mod:`drivers.e2e`: CRC, counter and the counter classification, scalar and batch); this
-module only keeps the streams per direction and the counts. Two forms: one frame at a
+rolling counter per stream, and for the drive's streams the plausibility rules), all of
+them from drivers/ (:meth:`drivers.codec.Codec.check`, :mod:`drivers.e2e`: CRC, counter and
+the counter classification, scalar and batch; :mod:`drivers.plausibility`); this module
+only keeps the streams per direction and the counts. Two forms: one frame at a
 time, and a batch in arrival order with numpy keeping the counter state between batches
 (the recorder's sink; the reader classifies a whole recording as one batch). Error frames
 and remote frames carry no E2E-protected data and are left out of the counts. Counter
@@ -12,6 +13,7 @@ streams are kept per (direction, ID).
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from typing import Any
 
@@ -33,6 +35,14 @@ from drivers.e2e import (
     counters_of,
     crc8_id_states,
     crc8_mixed_rows,
+)
+from drivers.limits import CommandLimits
+from drivers.plausibility import (
+    NO_REASON,
+    StreamChecker,
+    StreamRule,
+    count_reasons,
+    stream_rules,
 )
 
 DIRECTIONS = ("rx", "tx")
@@ -61,10 +71,34 @@ def stats_metadata(stats: dict[str, FrameStats]) -> dict[str, str]:
     return out
 
 
-class FrameClassifier:
-    """Classifies frames (one at a time, or a batch in arrival order) and keeps the stats."""
+def command_limits_of(run_metadata: Mapping[str, str]) -> CommandLimits:
+    """The command limits a run was made with (its ``run`` metadata record, ``limits``:
+    JSON written by bench/campaign_run.py); the nominal ones when it names none.
 
-    def __init__(self, codec: Codec) -> None:
+    Raises ValueError naming what is wrong with a ``limits`` entry that cannot be read.
+    """
+    text = run_metadata.get("limits")
+    if not text:
+        return CommandLimits()
+    try:
+        values = json.loads(text)
+        return CommandLimits(**{str(k): float(v) for k, v in values.items()})
+    except (ValueError, TypeError, AttributeError) as exc:
+        raise ValueError(f"expected the run's command limits as a JSON object of numbers, "
+                         f"but got {text[:80]!r} ({exc})") from None
+
+
+class FrameClassifier:
+    """Classifies frames (one at a time, or a batch in arrival order) and keeps the stats.
+
+    With ``plausibility`` (:func:`drivers.plausibility.stream_rules`), CRC-good frames
+    *from the drive* (rx) of those messages get the counter and plausibility checks together
+    (:class:`drivers.plausibility.StreamChecker`, scalar and batch alike): a frame that
+    breaks a rule is IMPLAUSIBLE, counted per message with its sub-reason.
+    """
+
+    def __init__(self, codec: Codec,
+                 plausibility: Mapping[int, StreamRule] | None = None) -> None:
         self._length: dict[int, int] = {}
         self._name: dict[int, str] = {}
         for name in codec.message_names:
@@ -83,6 +117,12 @@ class FrameClassifier:
         self._lengths = np.array([self._length[i] for i in known] or [-1], dtype=np.int64)
         self._crc_init = crc8_id_states(known or [0])
         self._codec = codec
+        self._plausible = StreamChecker(plausibility or {})
+
+    def set_plausibility(self, rules: Mapping[int, StreamRule]) -> None:
+        """Check the drive's next frames with ``rules`` (e.g. the run's own command limits,
+        once its metadata is known); the streams' state is kept."""
+        self._plausible.rules = dict(rules)
 
     def classify(self, is_rx: bool, frame_id: int, is_extended: bool,
                  data: bytes) -> tuple[FrameCheck, int]:
@@ -92,7 +132,12 @@ class FrameClassifier:
             stats.add(id_label(frame_id, is_extended), check)
             return check, 0
         lost = 0
-        if check is FrameCheck.OK:
+        if check is FrameCheck.OK and is_rx and self._plausible.has_rule(frame_id):
+            signals = self._codec.decode(frame_id, data)
+            check, lost, reason = self._plausible.check(frame_id, counter_of(data), signals)
+            if reason is not None:
+                stats.add_reason(self._name[frame_id], reason.key, 1)
+        elif check is FrameCheck.OK:
             key = (is_rx, frame_id)
             tracker = self._trackers.get(key)
             if tracker is None:
@@ -106,22 +151,26 @@ class FrameClassifier:
                         length: npt.NDArray[Any], first_bytes: npt.NDArray[np.uint8],
                         payload: npt.NDArray[np.uint8],
                         long_payloads: Mapping[int, bytes]
-                        ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64]]:
+                        ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64],
+                                   npt.NDArray[np.int64]]:
         """:meth:`classify` of many frames in arrival order, with numpy (the sink's path).
 
         ``payload`` is ``(n, 8)`` zero padded; a frame longer than 8 bytes has its data in
         ``long_payloads`` (by index) and ``first_bytes`` holds bytes 0 and 1 of every
         frame. Outcomes, counter state and stats are identical to classifying the frames
         one by one. Returns per frame the code (index into :data:`CHECKS`,
-        :data:`SKIPPED` where ``skip``) and the lost count.
+        :data:`SKIPPED` where ``skip``), the lost count and the
+        :class:`drivers.plausibility.Implausible` code of IMPLAUSIBLE frames
+        (:data:`drivers.plausibility.NO_REASON` for the others).
         """
         n = int(frame_id.shape[0])
         ids = frame_id.astype(np.int64)
         codes = np.full(n, CHECK_CODE[FrameCheck.UNKNOWN_ID], dtype=np.int8)
         codes[skip] = SKIPPED
         lost = np.zeros(n, dtype=np.int64)
+        reasons = np.full(n, NO_REASON, dtype=np.int64)
         if n == 0:
-            return codes, lost
+            return codes, lost, reasons
         pos = np.minimum(np.searchsorted(self._ids, ids), self._ids.shape[0] - 1)
         named = (self._ids[pos] == ids) & ~extended  # counted under the message's name
         known = named & ~skip
@@ -132,13 +181,46 @@ class FrameClassifier:
             good = self._crc_ok(idx, pos[idx], length[idx], first_bytes[idx, 0], payload,
                                 ids, long_payloads)
             codes[idx[~good]] = CHECK_CODE[FrameCheck.BAD_CRC]
-            self._check_counters(idx[good], rx, ids, first_bytes, codes, lost)
+            checked = idx[good]
+            if self._plausible.rules:
+                checked = self._check_plausible(checked, rx, ids, first_bytes, payload, codes,
+                                                lost, reasons)
+            self._check_counters(checked, rx, ids, first_bytes, codes, lost)
         self._count_named(pos[known], rx[known], codes[known], lost[known])
         others = ~named & ~skip
         if others.any():  # IDs outside the DBC and extended frames: rare
             sel = others.nonzero()[0]
             self._count_batch(ids[sel], extended[sel], rx[sel], codes[sel], lost[sel])
-        return codes, lost
+        return codes, lost, reasons
+
+    def _check_plausible(self, good: npt.NDArray[np.intp], rx: npt.NDArray[np.bool_],
+                         ids: npt.NDArray[np.int64], first_bytes: npt.NDArray[np.uint8],
+                         payload: npt.NDArray[np.uint8], codes: npt.NDArray[np.int8],
+                         lost: npt.NDArray[np.int64], reasons: npt.NDArray[np.int64]
+                         ) -> npt.NDArray[np.intp]:
+        """Counter and plausibility outcomes of the CRC-good frames from the drive whose
+        message has a rule (per stream, in arrival order, with
+        :meth:`drivers.plausibility.StreamChecker.check_rows`); returns the frames of
+        ``good`` left for the counter checks alone."""
+        rest = np.ones(good.shape[0], dtype=bool)
+        stats = self._stats["rx"]
+        for frame_id in self._plausible.rules:
+            name = self._name.get(frame_id)
+            if name is None:
+                continue
+            mine = rx[good] & (ids[good] == frame_id)
+            if not mine.any():
+                continue
+            rest &= ~mine
+            members = good[mine]
+            columns, _ = self._codec.decode_rows(name, payload[members, : self._length[frame_id]])
+            checked = self._plausible.check_rows(frame_id, counters_of(first_bytes[members, 1]),
+                                                 columns)
+            codes[members] = checked.codes
+            lost[members] = checked.lost
+            reasons[members] = checked.reasons
+            count_reasons(stats, name, checked.reasons)
+        return good[rest]
 
     def _count_named(self, pos: npt.NDArray[np.intp], rx: npt.NDArray[np.bool_],
                      codes: npt.NDArray[np.int8], lost: npt.NDArray[np.int64]) -> None:
@@ -250,21 +332,26 @@ def first_two_bytes(payload: npt.NDArray[np.uint8],
 def classify_recorded(codec: Codec, frame_id: npt.NDArray[np.int64],
                       extended: npt.NDArray[np.bool_], rx: npt.NDArray[np.bool_],
                       skip: npt.NDArray[np.bool_], length: npt.NDArray[np.int64],
-                      payload: npt.NDArray[np.uint8], long_payloads: Mapping[int, bytes]
+                      payload: npt.NDArray[np.uint8], long_payloads: Mapping[int, bytes],
+                      limits: CommandLimits | None = None
                       ) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64],
-                                 dict[str, FrameStats]]:
+                                 dict[str, FrameStats], npt.NDArray[np.int64]]:
     """Classify all frames of a recording at once (the reader): the recorder's
-    :meth:`FrameClassifier.classify_frames` over the whole file, so both count alike.
+    :meth:`FrameClassifier.classify_frames` over the whole file, with the plausibility
+    rules of the run's ``limits``, so both count alike.
 
     Returns per-frame outcome codes (index into :data:`CHECKS`, :data:`SKIPPED` for
-    error and remote frames), lost-before counts, and the stats per direction.
+    error and remote frames), lost-before counts, the stats per direction, and per frame
+    the :class:`drivers.plausibility.Implausible` code of IMPLAUSIBLE frames
+    (:data:`drivers.plausibility.NO_REASON` for the others).
     """
-    classifier = FrameClassifier(codec)
-    codes, lost = classifier.classify_frames(
+    classifier = FrameClassifier(codec, stream_rules(codec, limits))
+    codes, lost, reasons = classifier.classify_frames(
         frame_id, extended, rx, skip, length, first_two_bytes(payload, long_payloads),
         payload, long_payloads)
-    return codes, lost, classifier.stats
+    return codes, lost, classifier.stats, reasons
 
 
 __all__ = ["CHECKS", "CHECK_CODE", "DIRECTIONS", "SKIPPED", "USABLE_CODES", "FrameClassifier",
-           "classify_recorded", "first_two_bytes", "id_label", "new_stats", "stats_metadata"]
+           "classify_recorded", "command_limits_of", "first_two_bytes", "id_label", "new_stats",
+           "stats_metadata"]

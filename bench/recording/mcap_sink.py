@@ -259,7 +259,7 @@ class RecordingSink:
         flags = batch.flags.astype(np.uint8)
         payload = np.ascontiguousarray(batch.payload, dtype=np.uint8)
         first_bytes = first_two_bytes(payload, batch.long_payloads)
-        codes, lost = self._classifier.classify_frames(
+        codes, lost, _ = self._classifier.classify_frames(
             batch.frame_id, (flags & schemas.FLAG_EXTENDED) != 0, (flags & schemas.FLAG_RX) != 0,
             (flags & _NOT_DATA) != 0, batch.length, first_bytes, payload, batch.long_payloads)
         usable = (codes == _OK) | (codes == _LOST_BEFORE)

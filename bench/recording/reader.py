@@ -32,7 +32,12 @@ import numpy.typing as npt
 from bench.errors import RecordingError
 from bench.recording import schemas
 from bench.recording.events import Event
-from bench.recording.frame_check import CHECK_CODE, USABLE_CODES, classify_recorded
+from bench.recording.frame_check import (
+    CHECK_CODE,
+    USABLE_CODES,
+    classify_recorded,
+    command_limits_of,
+)
 from bench.recording.integrity import metadata_problems
 from bench.recording.raw_frames import RawFrames, extract_raw_frames
 from bench.recording.scan import describe_truncation, scan
@@ -41,6 +46,7 @@ from drivers.codec import DRIVE_TIME_SIGNAL, E2E_SIGNALS, Codec, load_database_s
 from drivers.drive_time import place_low_bits, unwrap
 from drivers.e2e import ClassifiedFrames, FrameCheck, FrameStats
 from drivers.errors import ProtocolError
+from drivers.limits import CommandLimits
 
 NO_DRIVE_TIME = -1  # drive_time_us of samples before/without any full drive time
 
@@ -182,20 +188,33 @@ class Recording:
 
     @cached_property
     def _checks(self) -> tuple[npt.NDArray[np.int8], npt.NDArray[np.int64],
-                               dict[str, FrameStats]]:
+                               dict[str, FrameStats], npt.NDArray[np.int64]]:
+        """Per frame: outcome code, lost before it, the stats, implausibility reason."""
         raw = self._raw
         skip = raw.is_error | raw.is_remote
         return classify_recorded(self.codec, raw.ids, raw.is_extended, raw.is_rx, skip,
-                                 raw.lengths, raw.rows, raw.long_data)
+                                 raw.lengths, raw.rows, raw.long_data, self.command_limits)
+
+    @cached_property
+    def command_limits(self) -> CommandLimits:
+        """The command limits the run was made with (``run`` metadata; else the nominal
+        ones): they bound what the drive's frames may plausibly carry."""
+        try:
+            return command_limits_of(self.metadata.get(schemas.METADATA_RUN, {}))
+        except ValueError as exc:
+            self.warnings.append(f"unreadable command limits in the run metadata: {exc}; "
+                                 "plausibility checked with the nominal ones")
+            return CommandLimits()
 
     @cached_property
     def frame_checks(self) -> ClassifiedFrames:
         """The E2E outcome of every raw frame (both directions, recording order): what
         :attr:`frame_stats` counts and :meth:`signals` keeps only the usable ones of."""
         raw = self._raw
-        codes, lost, _ = self._checks
+        codes, lost, _, reasons = self._checks
         return ClassifiedFrames(frame_id=raw.ids, is_rx=raw.is_rx, code=codes,
-                                lost_before=lost, log_time_ns=raw.log_time_ns)
+                                lost_before=lost, log_time_ns=raw.log_time_ns,
+                                implausible_reason=reasons)
 
     @cached_property
     def _usable(self) -> npt.NDArray[np.bool_]:

@@ -73,15 +73,17 @@ def telemetry_frames(codec: Codec, periods: int, *, t0: float = 1_700_000_000.0,
                               (2, {"BuildHash": 0xDEADBEEF, "StrategyId": 1})):
                 add(drive.message("Identity", {"Page": page, **sig}), t + 160e-6 + page * 1e-6,
                     True)
-        if corrupt and k % 97 == 13:
-            bad = drive.message("TelemetryForce", {"DriveTime": t_us % U32, "Force": 1.0})
+        if corrupt and k % 97 == 13:  # a copy damaged on the bus: the drive's counter and
+            # cycle do not move (an extra frame would be implausible: drivers/plausibility.py)
+            bad = unsent(drive, "TelemetryForce", {"DriveTime": t_us % U32, "Force": 1.0})
             data = bytearray(bad.data)
             data[4] ^= 0x40  # flipped bit: CRC fails
             bad.data = data
             add(bad, t + 200e-6, True)
             corrupted += 1
         if corrupt and k % 131 == 7:
-            short = drive.message("TelemetrySpeed", {"DriveTimeLow": 1, "Speed1": 0, "Speed2": 0})
+            short = unsent(drive, "TelemetrySpeed", {"DriveTimeLow": 1, "Speed1": 0,
+                                                     "Speed2": 0})
             short.data = short.data[:5]
             short.dlc = 5
             add(short, t + 220e-6, True)
@@ -96,6 +98,14 @@ def telemetry_frames(codec: Codec, periods: int, *, t0: float = 1_700_000_000.0,
                             is_extended_id=False, dlc=again.dlc), t + 280e-6, True)
             corrupted += 1
     return FrameSet(frames=tuple(frames), corrupted=corrupted)
+
+
+def unsent(transmitter: Transmitter, name: str, signals: dict[str, float]) -> can.Message:
+    """A frame of ``name`` that does not use up the transmitter's counter (a damaged copy or
+    a stray frame: its counter is never checked, its CRC or length fails first)."""
+    data = transmitter.codec.encode(name, signals, 0)
+    return can.Message(arbitration_id=transmitter.codec.frame_id(name), data=data,
+                       is_extended_id=False)
 
 
 def raw_payload(msg: can.Message) -> bytes:

@@ -96,12 +96,13 @@ def write_step_recording(path: Path, tau_s: float, identity: str = "fw-A",
             force += float(rng.normal(0.0, 2.0))
             recorder.on_message_received(_frame(tx, "TelemetryForce", {
                 "DriveTime": t_us, "Force": round(force, 1)}, stamp, rx=True))
+            low = t_us & 0xFFFFF
+            angle = (360.0 * FREQUENCY_HZ * t_us / US) % 360.0
+            # at the DBC's 1 ms cycle, as a drive sends it (drivers/plausibility.py)
+            recorder.on_message_received(_frame(tx, "TelemetryPosition", {
+                "DriveTimeLow": low, "Position1": angle,
+                "Position2": (angle + 0.2) % 360.0}, stamp, rx=True))
             if t_us % 10_000 == 0:
-                low = t_us & 0xFFFFF
-                angle = (360.0 * FREQUENCY_HZ * t_us / US) % 359.99
-                recorder.on_message_received(_frame(tx, "TelemetryPosition", {
-                    "DriveTimeLow": low, "Position1": angle,
-                    "Position2": (angle + 0.2) % 359.99}, stamp, rx=True))
                 recorder.on_message_received(_frame(tx, "TelemetrySpeed", {
                     "DriveTimeLow": low, "Speed1": 1290.0 + float(rng.normal(0, 2)),
                     "Speed2": 1290.0}, stamp, rx=True))

@@ -19,6 +19,7 @@ from bench.recording.reader import Recording
 from bench.recording.recover import recover
 from bench.recording.writer import Recorder
 from drivers.codec import Codec, Receiver, load_database_string
+from drivers.plausibility import stream_rules
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +41,8 @@ def recording(tmp_path_factory: pytest.TempPathFactory, codec: Codec) -> tuple[P
 
 def test_signals_equal_cantools_and_receiver(recording: tuple[Path, list], codec: Codec) -> None:
     path, frames = recording
-    receivers = {True: Receiver(codec), False: Receiver(codec)}
+    # the reader also checks the plausibility of the drive's streams (nominal limits)
+    receivers = {True: Receiver(codec, stream_rules(codec)), False: Receiver(codec)}
     expected: dict[str, list[dict[str, float]]] = {}
     for msg in frames:
         frame = receivers[msg.is_rx].receive(msg)

@@ -307,7 +307,7 @@ def test_odd_frames_are_recorded_and_do_not_stop_the_recording(tmp_path: Path,
     odd = [_status(10, 0, 1.0), early,  # low bits 10 us before the first full time
            can.Message(timestamp=math.nan, arbitration_id=0x7FF, data=b"\x00", is_rx=True),
            can.Message(timestamp=-5.0, arbitration_id=0x7FE, data=b"\x01", is_rx=True)]
-    good = [_status(100_000 + 20_000 * i, 1 + i % 15, 2.0 + i * 1e-3) for i in range(50)]
+    good = [_status(20_000 + 20_000 * i, 1 + i % 15, 2.0 + i * 1e-3) for i in range(50)]
     before = time.time_ns()
     with Recorder(path, worker=worker) as recorder:
         recorder.on_messages_received(odd)

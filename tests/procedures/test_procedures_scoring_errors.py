@@ -139,7 +139,7 @@ def test_rejected_frames_up_to_the_limit_are_a_note_not_a_problem() -> None:
     assert window.problems(0, 1_000_000) == []  # 5: at the limit
     note, details = window.frame_note(0, 1_000_000)
     assert note == ("5 rejected frame(s) (bad CRC 5) not used, within the limit of 5 "
-                    "per span")
+                    "per span (at 0.100, 0.600, 0.700 ... s)")
     assert details == {"rejected_frames": 5.0, "rejected_bad_crc": 5.0}
     assert window.frame_note(200_000, 600_000) == ("", {})  # [start, end)
     strict = ProcedureWindow(**{**window.__dict__,

@@ -221,7 +221,7 @@ def test_isolated_rejected_frames_in_a_span_are_reported_but_do_not_error(
     for m in results:
         assert m.outcome is Outcome.PASS, m
         # reported: the count, each kind, and that they were not used (unknown IDs not)
-        assert "4 rejected frame(s) (bad CRC 1, wrong length 1, repeated 1, out of order 1)" \
+        assert "4 rejected frame(s) (repeated 1, out of order 1, bad CRC 1, wrong length 1)" \
             in m.reason, m.reason
         assert "not used" in m.reason and "limit of 5" in m.reason
         assert m.details["rejected_frames"] == 4

@@ -104,7 +104,9 @@ def test_telemetry_dropout_in_a_span_makes_its_measurements_error(tmp_path: Path
     assert dropped == 100 + 100 + 10 + 10  # force, position (1 ms), speed, current (10 ms)
     t = force_times(path)
     gaps = np.diff(t)
-    assert int(gaps.max()) == 101_000 and int(np.count_nonzero(gaps != 1_000)) == 1
+    # 101 cycles on while the 4-bit counter moved by 5: the first frame after the hole is
+    # refused as implausible (drivers/plausibility.py), the second resynchronises
+    assert int(gaps.max()) == 102_000 and int(np.count_nonzero(gaps != 1_000)) == 1
     scored = score_file(path, load_spec())
     for m in (m for p in scored.procedures for m in p.measurements):
         assert m.outcome is Outcome.ERROR, m
