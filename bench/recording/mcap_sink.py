@@ -2,8 +2,9 @@
 
 :class:`RecordingSink` takes frames as :class:`~bench.recording.frame_batch.FrameBatch`
 (with the bench events that arrived among them) and writes the recording:
-E2E classification, decoding, the raw and decoded records, events, metadata,
-attachments, chunk closing by log time and by wall age, and at
+E2E classification (with the plausibility rules of the drive's frames: nominal command
+limits until the run's metadata names its own), decoding, the raw and decoded records,
+events, metadata, attachments, chunk closing by log time and by wall age, and at
 :meth:`RecordingSink.finish` the E2E stats and the summary. It is built from
 plain picklable arguments (a path, the DBC text, numbers and names) so it can
 run in a child process fed with ``FrameBatch.to_bytes()``; in-process the
@@ -44,6 +45,7 @@ from bench.recording.frame_batch_decoder import BatchDecoder
 from bench.recording.frame_check import (
     USABLE_CODES,
     FrameClassifier,
+    command_limits_of,
     first_two_bytes,
     stats_metadata,
 )
@@ -57,6 +59,7 @@ from bench.recording.mcap_fast import (
 )
 from drivers.codec import Codec, dbc_path, load_database_string
 from drivers.e2e import FrameStats
+from drivers.plausibility import stream_rules
 
 MAX_CHUNK_BYTES = 16 * 1024 * 1024  # size bound; chunks normally close by time first
 COMPRESSION = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}
@@ -139,7 +142,9 @@ class RecordingSink:
         self.chunk_interval_s = float(chunk_interval_s)
         self._interval_ns = int(self.chunk_interval_s * 1e9)
         self._poll_s = float(poll_s)
-        self._classifier = FrameClassifier(codec)
+        # implausible frames from the drive are rejected here as by the reader, so the
+        # decoded channels and the e2e_stats metadata never hold one
+        self._classifier = FrameClassifier(codec, stream_rules(codec))
         self._decoder = BatchDecoder(build_decoders(codec))
         self._file: IO[bytes] = open_recording_file(self.path, claimed=claimed)
         # the data-section CRC (in DataEnd) covers the records no other CRC does (metadata,
@@ -200,8 +205,17 @@ class RecordingSink:
         self._write(batch, events)
 
     def add_metadata(self, name: str, values: Mapping[str, Any]) -> None:
-        """Add an MCAP metadata record (values are stored as strings)."""
-        self._writer.add_metadata(name, {str(k): str(v) for k, v in values.items()})
+        """Add an MCAP metadata record (values are stored as strings).
+
+        The ``run`` record's command limits bound the drive's next frames, as the reader
+        bounds them (an unreadable entry keeps the nominal ones; the reader warns of it).
+        """
+        record = {str(k): str(v) for k, v in values.items()}
+        if name == schemas.METADATA_RUN:
+            with contextlib.suppress(ValueError):
+                limits = command_limits_of(record)
+                self._classifier.set_plausibility(stream_rules(self.codec, limits))
+        self._writer.add_metadata(name, record)
 
     def attach(self, name: str, data: bytes, media_type: str, *,
                create_time: int | None = None, log_time: int | None = None) -> None:

@@ -31,6 +31,8 @@ import pytest
 from click.testing import CliRunner
 
 from bench.cli import cli
+from bench.recording import schemas
+from bench.recording.frame_check import stats_metadata
 from bench.recording.reader import Recording
 from drivers.codec import Codec
 from drivers.plausibility import PlausibilityBounds
@@ -150,6 +152,8 @@ def test_forged_frames_in_a_bench_run_are_not_used_and_the_verdict_stays(
     with Recording.open(mcap) as rec:
         stats = rec.frame_stats["rx"]
         force = rec.signals("TelemetryForce")
+        # the recorder's sink rejected and counted the same frames as the reader
+        assert rec.metadata[schemas.METADATA_E2E] == stats_metadata(rec.frame_stats)
     samples = set(zip(force.drive_time_us.tolist(), force["Force"].round(1).tolist(),
                       strict=True))
     in_bounds = forger.sent[1]
