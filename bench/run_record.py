@@ -38,6 +38,19 @@ class RunRecordError(UsageError):
     """A run record file is not valid JSON or does not follow the schema."""
 
 
+def limit_text(low: float | None, high: float | None, unit: str, informational: bool) -> str:
+    """A limit as text, e.g. ``<= 0.5 s``, ``19..23 Hz`` or ``- (info)``."""
+    suffix = f" {unit}" if unit else ""
+    if low is not None and high is not None:
+        text = f"{low:g}..{high:g}{suffix}"
+    elif high is not None:
+        text = f"<= {high:g}{suffix}"
+    elif low is not None:
+        text = f">= {low:g}{suffix}"
+    else:
+        text = "-"
+    return f"{text} (info)" if informational else text
+
 @dataclass(frozen=True)
 class DutInfo:
     """The device under test, as the drive identified itself."""
@@ -88,16 +101,7 @@ class MeasurementRecord:
 
     def describe_limit(self) -> str:
         """The limit as text, e.g. ``<= 0.5 s`` or ``19..23 Hz``."""
-        unit = f" {self.unit}" if self.unit else ""
-        if self.limit_low is not None and self.limit_high is not None:
-            text = f"{self.limit_low:g}..{self.limit_high:g}{unit}"
-        elif self.limit_high is not None:
-            text = f"<= {self.limit_high:g}{unit}"
-        elif self.limit_low is not None:
-            text = f">= {self.limit_low:g}{unit}"
-        else:
-            text = "-"
-        return f"{text} (info)" if self.informational else text
+        return limit_text(self.limit_low, self.limit_high, self.unit, self.informational)
 
 
 @dataclass(frozen=True)

@@ -18,6 +18,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from bench.run_record import limit_text
 from bench.sweep.aggregate import MeasurementSummary, Rate, SweepSummary
 
 REPORT_STEM = "report"
@@ -41,16 +42,7 @@ def _num(value: float | None) -> str:
 
 
 def _limit(m: MeasurementSummary) -> str:
-    unit = f" {m.unit}" if m.unit else ""
-    if m.limit_low is not None and m.limit_high is not None:
-        text = f"{m.limit_low:g}..{m.limit_high:g}{unit}"
-    elif m.limit_high is not None:
-        text = f"<= {m.limit_high:g}{unit}"
-    elif m.limit_low is not None:
-        text = f">= {m.limit_low:g}{unit}"
-    else:
-        text = "-"
-    return f"{text} (info)" if m.informational else text
+    return limit_text(m.limit_low, m.limit_high, m.unit, m.informational)
 
 
 def _sensitivity_text(m: MeasurementSummary, count: int = 3) -> str:
