@@ -112,12 +112,16 @@ HOGS = 2  # CPU-bound processes, one per core of this machine
 # more than 250 ms between them and fault (WATCHDOG). What is measured here is the drive
 # time of the frames, not the watchdog (test_rel_watchdog_kill.py), so it is set far out.
 PATIENT_WATCHDOG = SupervisorConfig(watchdog_timeout_us=30_000_000)
+# Likewise the client's realtime silence timeout (0.5 s of wall time by default, right for
+# hardware): the hogs plus whatever else loads the machine can starve this process longer
+# than that; silence detection has its own tests (test_rel_telemetry_loss.py).
+PATIENT_CLIENT = {"telemetry_timeout_s": 30.0}
 
 
 def test_realtime_run_under_load_keeps_every_frame_in_drive_time(tmp_path: Path) -> None:
     path = tmp_path / "loaded.mcap"
     with rig(build_ideal_drive(config=PATIENT_WATCHDOG), clock="realtime",
-             start_node=False) as r:
+             client_kwargs=PATIENT_CLIENT, start_node=False) as r:
         client = r.client
         with Recorder(path) as recorder:
             client.add_listener(SleepyListener())
