@@ -242,16 +242,19 @@ def test_drive_time_unwraps_across_the_u32_boundary(
 
 def test_realtime_waits_for_telemetry(client_bus: can.BusABC,
                                       scripted_drive: DriveFactory) -> None:
-    scripted_drive(clock="realtime")
+    wall_before_drive = time.monotonic()
+    drive = scripted_drive(clock="realtime")
     with DriveClient(client_bus, clock="realtime") as client:
         first = client.advance_until(1)
         target = first + 300_000
-        started = time.monotonic()
         reached = client.advance_until(target)
-        waited = time.monotonic() - started
+        wall_now = time.monotonic()
         snap = client.telemetry()
     assert reached >= target
-    assert waited >= 0.25  # the drive's clock is the wall clock (load only adds to it)
+    # the drive's clock is the wall clock: the time reached cannot be ahead of the wall time
+    # since the drive started (a busy machine only delays the client, never the reverse;
+    # the time waited in the second call alone can be short when telemetry queued up)
+    assert (reached - drive.start_us) / 1e6 <= wall_now - wall_before_drive
     assert np.all(np.diff(snap.force.time_us) == 1_000)
 
 
